@@ -31,9 +31,9 @@ from scipy.signal import lfilter
 # ament package directory of the same name that the current directory may expose.
 for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
+from softarm_core.features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle  # noqa: E402 (after the path set-up)
 from softarm_estimator.adaptive import AdaptiveFourierEstimator  # noqa: E402 (after the path set-up)
 from softarm_estimator.base import StreamingEstimator  # noqa: E402 (after the path set-up)
-from softarm_estimator.features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle  # noqa: E402 (after the path set-up)
 from softarm_estimator.lockin import LockInEstimator  # noqa: E402 (after the path set-up)
 
 PAPER_CONVERGENCE_S = 20.0
@@ -107,9 +107,10 @@ def arm_trajectory(rng: np.random.Generator, *, duration: float, rate: float, fr
                    bias: float, jitter: float, **_: object) -> Trajectory:
     """The simulated arm: a random CPG action from the paper's simulation box at steady state,
     the PCC module's tip at the sample times, then the tracker's noise, bias and quantisation."""
+    from softarm_core.layout import ModuleGeometry
     from softarm_cpg.network import CPGConfig, steady_outputs
     from softarm_learner.spaces import SIMULATION_ACTIONS
-    from softarm_sim.pcc import ModuleGeometry, tip_position
+    from softarm_sim.pcc import tip_position
     from softarm_sim.steady import steady_features
 
     cfg, geometry = CPGConfig(frequency_hz=frequency), ModuleGeometry()

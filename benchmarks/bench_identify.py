@@ -25,13 +25,13 @@ import numpy as np
 
 for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
-from softarm_cpg.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
+from softarm_core.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402
-from softarm_learner.identify import ExcitationDesign, Recording, excitation, gauge, identify, table  # noqa: E402
 from softarm_learner.spaces import ActionSpace  # noqa: E402
 from softarm_sim.arm import SimulatedArm  # noqa: E402
 from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel  # noqa: E402
 from softarm_sim.fidelity import REALISTIC  # noqa: E402
+from softarm_sim.identify import ExcitationDesign, Recording, excitation, gauge, identify, table  # noqa: E402
 
 DELAY_S = 0.1
 HIDDEN = SimModel(ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),

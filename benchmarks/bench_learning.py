@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Learning benchmark: the paper's simulation experiment under several settings, beside the paper.
 
-Each scenario runs ``softarm_learner.experiment.run_experiment`` in-process on one core and
+Each scenario runs ``softarm_experiment.experiment.run_experiment`` in-process on one core and
 prints mean/median repeatability and generalisation error, trials, wall time, the CPU time of the
 whole run and the CPU cost of one training trial (CPU time of the training phase without its
 learning-curve probes, divided by the training trials; BLAS single-threaded as in training).
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softarm_learner.experiment import (
+from softarm_experiment.experiment import (
     ExperimentConfig,
     ExperimentResult,
     TrainingLog,

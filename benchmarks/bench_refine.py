@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
-from softarm_learner.cacla import Exploration
-from softarm_learner.experiment import (
+from softarm_experiment.experiment import (
     ExperimentConfig,
     build_workspace,
     evaluate,
@@ -38,6 +37,7 @@ from softarm_learner.experiment import (
     new_policy,
     run_experiment,
 )
+from softarm_learner.cacla import Exploration
 from softarm_learner.learner import REFINERS, LearnSettings
 from softarm_sim.plant import ExactPlant
 

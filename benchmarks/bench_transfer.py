@@ -60,7 +60,7 @@ import numpy as np
 
 for _pkg in ("softarm_bringup", "softarm_learner", "softarm_estimator", "softarm_sim", "softarm_cpg"):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
-from softarm_cpg.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
+from softarm_core.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_learner.cacla import Exploration  # noqa: E402
 from softarm_learner.learner import LearnSettings  # noqa: E402
@@ -137,9 +137,9 @@ def held_out_targets(plant: str, policy: Policy, workspace: Path, n: int, seed: 
 def identify_plant(plant: str, duration_s: float, seed: int, work: Path, retrain_args: dict[str, Any]
                    ) -> dict[str, Any]:
     """Excite the plant's streaming arm, identify, write the overlay, retrain on it."""
-    from softarm_learner.experiment import ExperimentConfig, run_experiment
-    from softarm_learner.identify import ExcitationDesign, IdentifyError, Recording, excitation, identify, write_overlay
+    from softarm_experiment.experiment import ExperimentConfig, run_experiment
     from softarm_sim.arm import SimulatedArm
+    from softarm_sim.identify import ExcitationDesign, IdentifyError, Recording, excitation, identify, write_overlay
 
     rng = np.random.default_rng(seed + 11)
     layout = ArmLayout.uniform(1)

@@ -26,7 +26,7 @@ import numpy as np
 # Run from a checkout: its sources win over an installed (possibly older) copy.
 for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
-from softarm_cpg.layout import ArmLayout  # noqa: E402 (after the path set-up)
+from softarm_core.layout import ArmLayout  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402 (after the path set-up)
 from softarm_estimator.lockin import LockInEstimator  # noqa: E402 (after the path set-up)
 from softarm_learner.reward import amplitude_ranges, error  # noqa: E402 (after the path set-up)

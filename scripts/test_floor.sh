@@ -150,7 +150,7 @@ PY
 [ "${#FILES[@]}" -gt 0 ] || die "no ROS-free test files found under softarm_*/test/"
 log "running pytest -m unit on ${#FILES[@]} files"
 # The packages as the sources (pytest.ini's pythonpath does this for pytest itself; this is for
-# the subprocesses some tests start, e.g. `python -m softarm_learner.cli`).
+# the subprocesses some tests start, e.g. `python -m softarm_experiment.cli`).
 PYTHONPATH="$(printf '%s:' "$SOFTARM_ROOT"/softarm_*/)${PYTHONPATH:-}"
 export PYTHONPATH
 # -p no:cacheprovider: leave .pytest_cache to the main venv's runs.

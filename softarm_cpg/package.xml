@@ -12,6 +12,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>softarm_core</exec_depend>
   <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, stamps, arrays -->
 
   <test_depend>python3-pytest</test_depend>

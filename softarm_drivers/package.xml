@@ -9,7 +9,6 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, diagnostics, JointState parsing -->
-  <exec_depend>softarm_cpg</exec_depend>  <!-- ArmLayout: how many motors, their joint names -->
   <exec_depend>softarm_sim</exec_depend>  <!-- PCC kinematics of the pcc_rig emulator -->
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -19,6 +18,7 @@
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-yaml</exec_depend>  <!-- pcc_rig emulator: reads the nodes parameter files -->
   <exec_depend>dynamixel_sdk</exec_depend>
+  <exec_depend>softarm_core</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

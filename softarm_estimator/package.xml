@@ -13,6 +13,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>  <!-- estimator/features_named -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>softarm_core</exec_depend>
   <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, stamps, arrays -->
 
   <test_depend>python3-pytest</test_depend>

@@ -13,18 +13,13 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>  <!-- softarm-identify live records tracker/pose -->
   <exec_depend>softarm_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-threadpoolctl</exec_depend>  <!-- one BLAS thread for the tiny updates -->
-  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- softarm-identify reads bags (PyPI only, rosdep uses pip) -->
   <exec_depend>softarm_cpg</exec_depend>
+  <exec_depend>softarm_core</exec_depend>
   <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, stamps, arrays -->
-  <exec_depend>softarm_sim</exec_depend>
-  <exec_depend>softarm_estimator</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

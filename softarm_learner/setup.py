@@ -19,15 +19,13 @@ setup(
     maintainer="softarm developers",
     maintainer_email="softarm-dev@example.com",
     description=(
-        "CACLA actor-critic that learns CPG parameters for desired periodic tip trajectories; "
-        "the paper's experiment."
+        "Learners of CPG parameters for desired periodic tip trajectories (CACLA, local-linear inverse, "
+        "Broyden refinement) and learner_node; no simulator."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "learner_node = softarm_learner.learner_node:main",
-            "softarm-experiment = softarm_learner.cli:main",
-            "softarm-identify = softarm_learner.identify_cli:main",
         ],
     },
 )

@@ -18,11 +18,12 @@ setup(
     zip_safe=True,
     maintainer="softarm developers",
     maintainer_email="softarm-dev@example.com",
-    description="Constant-curvature simulator of one soft-arm module with actuator lag, tracker noise, latency.",
+    description="The simulated arm (PCC model, MuJoCo twin), sim_node, and identification of the model from a rig.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "sim_node = softarm_sim.sim_node:main",
+            "softarm-identify = softarm_sim.identify_cli:main",
         ],
     },
 )

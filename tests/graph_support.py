@@ -26,12 +26,12 @@ from sensor_msgs.msg import JointState
 from test_learner_node import NS, STARTUP, Probe, executable
 
 import helpers
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
 from softarm_sim.fidelity import KINEMATIC
-from softarm_sim.pcc import ModuleGeometry, tip_pose
+from softarm_sim.pcc import tip_pose
 from softarm_sim.plant import ExactPlant
 
 BACKENDS = ("sim", "rig", "twin")  # twin: sim_node with fidelity twin (the MuJoCo physics twin)

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from drivers_support import NodeProcess, RosProbe, diag_status, diag_values, wait_for
+from softarm_core.frames import Transform, from_wxyz
 from softarm_drivers import dynamixel_protocol as dp
 from softarm_drivers import trakstar_protocol as tp
 from softarm_drivers.emulators.dynamixel_emulator import DynamixelEmulator
 from softarm_drivers.emulators.trakstar_emulator import TrakstarEmulator
-from softarm_drivers.frames import Transform
 from softarm_drivers.tendon_map import TendonMap
 
 pytestmark = pytest.mark.drivers
@@ -87,7 +87,7 @@ def _get_params(probe: RosProbe, node: str, *names: str) -> list:
     return [v if isinstance(v, (str, bool, int, float)) else list(v) for v in out]
 
 class SettablePose:
-    """position_fn whose pose the test sets (tracker frame)."""
+    """position_fn whose pose the test sets (tracker frame, the device's (w, x, y, z) order)."""
 
     def __init__(self) -> None:
         self.pose = ((0.3, 0.05, -0.1), (math.cos(0.25), math.sin(0.25), 0.0, 0.0))
@@ -96,14 +96,14 @@ class SettablePose:
         return self.pose
 
     def expected_base(self) -> tuple[np.ndarray, np.ndarray]:
-        return BASE_FROM_TRACKER.apply(*self.pose)
+        return BASE_FROM_TRACKER.apply(self.pose[0], from_wxyz(self.pose[1]))
 
 
 def _matches(msg: PoseStamped, pose: SettablePose) -> bool:
     p, q = pose.expected_base()
     got_p = np.array([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
     o = msg.pose.orientation
-    got_q = np.array([o.w, o.x, o.y, o.z])
+    got_q = np.array([o.x, o.y, o.z, o.w])
     return bool(
         np.allclose(got_p, p, atol=POS_TOL) and abs(abs(float(got_q @ q)) - 1.0) < 1e-5
     )

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import helpers
-from softarm_learner.identify import gauge
 from softarm_sim.calibration import SimModel, load_sim_model
+from softarm_sim.identify import gauge
 
 pytestmark = pytest.mark.graph
 

@@ -28,6 +28,8 @@ pytestmark = pytest.mark.graph
 
 SRC_DIR = helpers.WS_DIR / "src"
 EXPECTED_PACKAGES = {
+    "softarm_core",
+    "softarm_experiment",
     "softarm_cpg",
     "softarm_sim",
     "softarm_estimator",

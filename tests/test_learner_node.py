@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 import helpers
+from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
-from softarm_sim.pcc import ModuleGeometry
 from softarm_sim.plant import ExactPlant
 
 pytestmark = pytest.mark.graph

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from helpers import spin_until
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import ACTION_LABEL, CPGConfig
 from softarm_ros.arrays import labelled_array
 from softarm_sim.pcc import backbone, tip_pose

@@ -20,7 +20,7 @@ import test_learner_node as tln
 from test_learner_node import NS, STARTUP, Probe, held_out, target_request
 
 import helpers
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
 
 pytestmark = pytest.mark.graph
 
@@ -31,9 +31,9 @@ try:
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.action import ActionClient
 
-    from softarm_cpg.cpg_node import action_params
     from softarm_interfaces.action import ReachTarget
     from softarm_interfaces.srv import SetTarget
+    from softarm_ros.contract import action_params
 except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
     pytest.fail(f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
                 "source .venv/bin/activate && source ros_ws/install/setup.bash)", pytrace=False)

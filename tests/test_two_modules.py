@@ -45,7 +45,7 @@ from sensor_msgs.msg import JointState
 from test_learner_node import NS, STARTUP, Probe, executable, probe  # noqa: F401
 
 import helpers
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
 from softarm_cpg.network import CPGConfig
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error

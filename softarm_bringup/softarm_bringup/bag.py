@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from softarm_estimator.features import wrap_angle
+from softarm_core.features import wrap_angle
 from softarm_estimator.lockin import LockInEstimator
 
 if TYPE_CHECKING:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from softarm_learner.atomic import atomic_open, write_json
+from softarm_core.atomic import atomic_open, write_json
 from softarm_learner.policy import Policy, PolicyError
 from softarm_learner.reward import error as feature_error
 
@@ -131,7 +131,7 @@ def ensure_policy(args: argparse.Namespace, supervisor: Supervisor) -> Path:
     if policy.is_file() and not args.retrain:
         return policy
     out = policy.parent
-    cmd = [sys.executable, "-m", "softarm_learner.cli", "--out", str(out), "--seed", str(args.seed),
+    cmd = [sys.executable, "-m", "softarm_experiment.cli", "--out", str(out), "--seed", str(args.seed),
            "--modules", str(args.modules), *shlex.split(args.train_args)]
     why = "retraining (--retrain)" if policy.is_file() else f"no policy at {policy}"
     log(f"{why}: training one with `softarm-experiment {' '.join(cmd[3:])}`")
@@ -349,7 +349,7 @@ def aligned_ideal(action: np.ndarray, t: np.ndarray, recorded: np.ndarray, frequ
                   axis: int) -> np.ndarray:
     """The exact steady tip trajectory of ``action`` at times t, shifted so that its phase on
     ``axis`` matches the recording's (the features' phases are all relative to one axis)."""
-    from softarm_cpg.layout import ArmLayout
+    from softarm_core.layout import ArmLayout
     from softarm_cpg.network import CPGConfig
     from softarm_sim.steady import steady_tip
 

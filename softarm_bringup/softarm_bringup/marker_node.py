@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node

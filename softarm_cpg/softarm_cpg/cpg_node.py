@@ -21,6 +21,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from softarm_core.layout import ArmLayout
+from softarm_ros.contract import amplitude_params, phase_params
 from softarm_ros.node import run_node
 from softarm_ros.params import (
     Param,
@@ -30,27 +32,12 @@ from softarm_ros.params import (
     watch_parameters,
 )
 
-from .layout import ArmLayout
 from .network import CPGConfig, CPGNetwork, validate_actions
 
 CONFIG_PARAMS = ("frequency_hz", "alpha", "coupling")
 AMPLITUDE_LIMIT = 0.1  # m: hard bound of the amplitude parameters; max_amplitude is the soft one
 MODULES_PARAM = Param("modules", 1, "modules of the arm in series (three tendons each): 3N oscillators",
                       (1, 100), read_only=True)
-
-
-def amplitude_params(layout: ArmLayout) -> list[str]:
-    return [f"amplitude_{j}" for j in range(1, layout.n_tendons + 1)]
-
-
-def phase_params(layout: ArmLayout) -> list[str]:
-    """``phase_j1_deg``: oscillator j relative to oscillator 1 (j = 2..3N), degrees."""
-    return [f"phase_{j}1_deg" for j in range(2, layout.n_tendons + 1)]
-
-
-def action_params(layout: ArmLayout) -> list[str]:
-    """The parameters that hold the action in force, in action order (learner_node reads them too)."""
-    return amplitude_params(layout) + phase_params(layout)
 
 
 def layout_params(layout: ArmLayout) -> list[Param]:

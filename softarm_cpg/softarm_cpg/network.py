@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .layout import SINGLE_MODULE
+from softarm_core.layout import SINGLE_MODULE
 
 N_OSCILLATORS = SINGLE_MODULE.n_tendons  # of the default one-module arm
 ACTION_LABEL = SINGLE_MODULE.action_label  # "A1,A2,A3,phi21,phi31"

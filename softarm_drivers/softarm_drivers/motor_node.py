@@ -27,7 +27,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
 from softarm_drivers import dynamixel_protocol as dp
 from softarm_drivers import tendon_map as tm
 from softarm_drivers.motor_backend import DynamixelBackend, MotorBackend, MotorError

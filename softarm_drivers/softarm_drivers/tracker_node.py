@@ -19,8 +19,8 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
 
+from softarm_core.frames import Transform, from_wxyz
 from softarm_drivers import trakstar_protocol as tp
-from softarm_drivers.frames import Transform
 from softarm_drivers.trakstar import TrakstarConfig, TrakstarReader
 from softarm_ros.diagnostics import ERROR, OK, WARN, diagnostics
 from softarm_ros.node import run_node
@@ -148,16 +148,15 @@ class TrackerNode(Node):
                 if not self._queue:
                     return
                 stamp, sample = self._queue.popleft()
-            p, q = self._transform.apply(sample.position, sample.quaternion)
+            p, q = self._transform.apply(sample.position, from_wxyz(sample.quaternion))
             msg = PoseStamped()
             msg.header.stamp = stamp
             msg.header.frame_id = self._frame_id
             msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (
                 float(c) for c in p
             )
-            # trakSTAR order is (q0 = w, q1, q2, q3); ROS wants (x, y, z, w).
             o = msg.pose.orientation
-            o.w, o.x, o.y, o.z = (float(c) for c in q)
+            o.x, o.y, o.z, o.w = (float(c) for c in q)
             self._pub.publish(msg)
             self._published += 1
 

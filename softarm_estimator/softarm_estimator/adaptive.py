@@ -65,8 +65,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from softarm_core.features import phasors_to_features
+
 from .base import SampleWindow, StreamingEstimator
-from .features import phasors_to_features
 
 _ONES2 = np.ones(2)
 MIN_SPAN_PERIODS = 0.5  # publish once half a period has passed (settledness says the rest)

@@ -32,7 +32,7 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle
+from softarm_core.features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle
 
 SNAPSHOTS_PER_PERIOD = 20
 

@@ -24,6 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from softarm_core.features import FEATURE_NAMES
 from softarm_ros.arrays import named_array
 from softarm_ros.node import run_node
 from softarm_ros.params import (
@@ -37,7 +38,6 @@ from softarm_ros.stamps import stamp_to_seconds
 
 from .adaptive import AdaptiveFourierEstimator
 from .base import StreamingEstimator
-from .features import FEATURE_NAMES
 from .lockin import LockInEstimator
 
 # Float64MultiArray has no header, so the stamp (s) of the newest pose used travels as the last

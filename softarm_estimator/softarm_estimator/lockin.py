@@ -25,8 +25,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from softarm_core.features import phasors_to_features
+
 from .base import SampleWindow, StreamingEstimator
-from .features import phasors_to_features
 
 # Features are published once the data span this fraction of a period (or 90 % of a shorter
 # window): the five-term model is well determined from half a period on (cond(D) < ~25);

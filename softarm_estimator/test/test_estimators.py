@@ -15,14 +15,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from softarm_estimator.adaptive import AdaptiveFourierEstimator
-from softarm_estimator.features import (
+from softarm_core.features import (
     FEATURE_NAMES,
     fourier_features,
     phasors_to_features,
     wrap_angle,
     wrap_angle_one,
 )
+from softarm_estimator.adaptive import AdaptiveFourierEstimator
 from softarm_estimator.lockin import LockInEstimator
 
 pytestmark = pytest.mark.unit
@@ -413,7 +413,7 @@ def test_settledness_rises_then_drops_after_step(cls):
 
 
 def test_sampled_features_equal_fourier_features():
-    from softarm_estimator.features import fundamental_basis, sampled_features
+    from softarm_core.features import fundamental_basis, sampled_features
 
     p = np.random.default_rng(3).normal(size=(6, 32, 3))
     basis = fundamental_basis(32, 32)

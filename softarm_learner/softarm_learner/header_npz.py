@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_open
+from softarm_core.atomic import atomic_open
 
 
 def write_header_npz(path: str | os.PathLike, header: dict, **arrays: np.ndarray) -> Path:

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
 
 from .cacla import Exploration
 from .reward import WORST_REWARD, reward

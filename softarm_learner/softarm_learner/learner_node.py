@@ -85,15 +85,15 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from threadpoolctl import threadpool_limits
 
-from softarm_cpg.cpg_node import action_params
-from softarm_cpg.layout import ArmLayout
+from softarm_core.atomic import remove_orphans
+from softarm_core.layout import ArmLayout
 from softarm_interfaces.action import ReachTarget
 from softarm_interfaces.srv import SetTarget
 from softarm_ros.arrays import array_labels, labelled_array
+from softarm_ros.contract import action_params
 from softarm_ros.node import run_node
 from softarm_ros.params import Param, ParameterError, accept_integers_for_doubles, declare_parameters
 
-from .atomic import remove_orphans
 from .cacla import Exploration
 from .learner import REFINERS
 from .policy import Policy, PolicyError

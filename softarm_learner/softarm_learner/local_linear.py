@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from softarm_cpg.layout import SINGLE_MODULE, ArmLayout
-from softarm_estimator.features import wrap_angle
+from softarm_core.features import wrap_angle
+from softarm_core.layout import SINGLE_MODULE, ArmLayout
 
 from .header_npz import read_header_npz, write_header_npz
 from .learner import Episode, Learner, LearnSettings, Proposal

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softarm_cpg.layout import SINGLE_MODULE, ArmLayout
+from softarm_core.layout import SINGLE_MODULE, ArmLayout
 
 from .cacla import CACLA
 from .header_npz import read_header_npz, write_header_npz

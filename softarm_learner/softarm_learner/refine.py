@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from softarm_estimator.features import wrap_angle
+from softarm_core.features import wrap_angle
 
 from .learner import Episode, Learner, LearnSettings, Proposal
 from .reward import TargetReward

@@ -13,10 +13,10 @@ from functools import cached_property
 
 import numpy as np
 
-from softarm_cpg.layout import SINGLE_MODULE, ArmLayout
+from softarm_core.features import N_FEATURES, wrap_angle_one
+from softarm_core.features import wrap_angle as wrap_pi
+from softarm_core.layout import SINGLE_MODULE, ArmLayout
 from softarm_cpg.network import oscillator_count
-from softarm_estimator.features import N_FEATURES, wrap_angle_one
-from softarm_estimator.features import wrap_angle as wrap_pi
 
 TWO_PI = 2.0 * np.pi
 # The paper's simulation ranges (§IV-A, docs/DESIGN.md §8), for every module: amplitudes, and the phases of

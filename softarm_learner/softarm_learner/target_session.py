@@ -35,7 +35,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from softarm_estimator.features import wrap_angle
+from softarm_core.features import wrap_angle
 
 from .learner import Learner, LearnSettings, Proposal
 from .refine import start_episode

@@ -184,7 +184,7 @@ def test_a_killed_writer_leaves_the_old_policy_intact(tmp_path):
         "    p.save(sys.argv[1])\n"
     )
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(src)] + [str(src.parent / d) for d in ("softarm_estimator", "softarm_sim", "softarm_cpg")]))
+        [str(src)] + [str(src.parent / d) for d in ("softarm_core", "softarm_estimator", "softarm_cpg")]))
     proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, env=env)
     try:
         assert proc.stdout.readline().strip() == b"ready"
@@ -354,7 +354,7 @@ def test_saving_keeps_an_existing_files_mode_and_a_new_file_gets_the_umask_mode(
 
 
 def test_orphaned_temporaries_are_found_and_removed(tmp_path):
-    from softarm_learner.atomic import remove_orphans
+    from softarm_core.atomic import remove_orphans
 
     path = make_policy().save(tmp_path / "policy.npz")
     orphans = [tmp_path / ".policy.npz.k2j4_x9a.tmp", tmp_path / ".policy.npz.abc.tmp"]

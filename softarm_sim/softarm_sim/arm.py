@@ -3,25 +3,18 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
+from softarm_core.plant import TrackerSample
+
 from .fidelity import KINEMATIC, Fidelity, TrackerNoise
-from .pcc import ArmLayout, ModuleGeometry, as_layout, tip_pose
+from .pcc import tip_pose
 
 if TYPE_CHECKING:  # calibration imports plant, which imports this module
     from .calibration import ArmCalibration
-
-
-@dataclass(frozen=True)
-class TrackerSample:
-    """One tracker reading: the time it is delivered, position (m) and quaternion (x, y, z, w)."""
-
-    stamp: float
-    position: np.ndarray
-    orientation: np.ndarray
 
 
 class SimulatedArm:

@@ -20,7 +20,7 @@ an arm, composed from :mod:`softarm_sim.steady` and :mod:`softarm_sim.pcc` from 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
@@ -28,11 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from softarm_core.features import fundamental_basis, sampled_features
+from softarm_core.frames import matrix_quaternion, quat_multiply, rpy_matrix
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 from softarm_cpg.network import CPGConfig
-from softarm_estimator.features import fundamental_basis, sampled_features
 
 from .fidelity import KINEMATIC, Fidelity
-from .pcc import ArmLayout, ModuleGeometry, as_layout, kinematics, tip_pose
+from .pcc import kinematics, tip_pose
 from .plant import ExactPlant, check_action
 from .steady import SteadyState
 
@@ -52,47 +54,6 @@ def _floats(name: str, values: Any, n: int | None = None) -> tuple[float, ...]:
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name} must be finite numbers, got {list(out)}")
     return out
-
-
-def rpy_matrix(rpy_deg: Sequence[float]) -> np.ndarray:
-    """R = Rz(yaw)·Ry(pitch)·Rx(roll) of roll, pitch, yaw in degrees."""
-    r, p, y = np.radians(np.asarray(rpy_deg, dtype=float))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def matrix_rpy(rotation: np.ndarray) -> tuple[float, float, float]:
-    """The inverse of :func:`rpy_matrix` (pitch in [−90°, 90°]), degrees."""
-    m = np.asarray(rotation, dtype=float)
-    pitch = math.asin(max(-1.0, min(1.0, -m[2, 0])))
-    if abs(m[2, 0]) < 1.0 - 1e-12:
-        roll, yaw = math.atan2(m[2, 1], m[2, 2]), math.atan2(m[1, 0], m[0, 0])
-    else:  # gimbal lock: only roll ∓ yaw is defined; put it all in yaw
-        roll, yaw = 0.0, math.atan2(-m[0, 1], m[1, 1])
-    return math.degrees(roll), math.degrees(pitch), math.degrees(yaw)
-
-
-def matrix_quaternion(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix → unit quaternion (x, y, z, w), w >= 0."""
-    m = np.asarray(m, dtype=float)
-    w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2.0, m[2, 1] - m[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2.0, m[0, 2] - m[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2.0, m[1, 0] - m[0, 1])
-    q = np.array([x, y, z, w])
-    return q / np.linalg.norm(q)
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (x, y, z, w) quaternions (..., 4)."""
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
 @dataclass(frozen=True)

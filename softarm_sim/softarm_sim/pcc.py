@@ -17,18 +17,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
-
-__all__ = ["ACTUATOR_ANGLES", "ArmKinematics", "ArmLayout", "ModuleGeometry", "as_layout", "backbone", "configuration",
-           "kinematics", "module_tip", "one_minus_cos_over_sq", "sinc", "tip_pose", "tip_position"]
+from softarm_core.frames import quat_multiply
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 
 ACTUATOR_ANGLES = np.array([0.0, 2.0 * np.pi / 3.0, 4.0 * np.pi / 3.0])  # one module of three tendons
 _SERIES_LIMIT = 1e-3  # below this bend angle the Taylor series is exact to machine precision
-
-
-def as_layout(arm: ArmLayout | ModuleGeometry) -> ArmLayout:
-    """A single ModuleGeometry stands for the one-module arm."""
-    return arm if isinstance(arm, ArmLayout) else ArmLayout((arm,))
 
 
 def one_minus_cos_over_sq(theta: np.ndarray) -> np.ndarray:
@@ -117,16 +110,6 @@ def _rotation(wx: np.ndarray, wy: np.ndarray, bend: np.ndarray) -> np.ndarray:
     return eye + sinc(bend)[..., None, None] * k + one_minus_cos_over_sq(bend)[..., None, None] * (k @ k)
 
 
-def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (x, y, z, w) quaternions: the rotation a then b in a's frame."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
-
-
 def module_tip(x: np.ndarray, geometry: ModuleGeometry,
                angles: np.ndarray = ACTUATOR_ANGLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One module in its own base frame: tip position (..., 3), rotation (..., 3, 3), quaternion (..., 4)."""
@@ -171,7 +154,7 @@ class ArmKinematics:
         for part, geometry in zip(self._slices[1:], modules[1:]):
             p, r, q = _module_tip(x[..., part], geometry, cos_b, sin_b)
             position = position + (rotation @ p[..., None])[..., 0]
-            rotation, quat = rotation @ r, _quat_multiply(quat, q)
+            rotation, quat = rotation @ r, quat_multiply(quat, q)
         return position, quat
 
     def tip_position(self, x: np.ndarray) -> np.ndarray:

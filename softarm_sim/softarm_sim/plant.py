@@ -1,50 +1,23 @@
-"""What one learning trial returns: the features the arm draws for a CPG action.
-
-A :class:`Plant` is anything that turns an action into measured features: one trial on an arm.
-``ExactPlant`` evaluates the steady state in closed form (vectorised over batches of actions).
-``StreamingPlant`` runs the loop as the rig does: the streaming CPG drives the simulated arm,
-the tracker samples feed a streaming estimator, and the trial ends when it has settled.
-learner_node's graph plant publishes the action and waits for the estimator's features.
-Every learning loop (batch experiment and node) talks to a plant through this interface only.
+"""Simulated plants: ``ExactPlant`` evaluates the steady state in closed form (vectorised over
+batches of actions); ``StreamingPlant`` runs the loop as the rig does: the streaming CPG drives
+the simulated arm, the tracker samples feed a streaming estimator, and the trial ends when it has
+settled. The interface they implement is :class:`softarm_core.plant.Plant`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Protocol
 
 import numpy as np
 
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
+from softarm_core.plant import FeatureEstimator, StreamingArm
 from softarm_cpg.network import CPGConfig, CPGNetwork, validate_actions
 
-from .arm import SimulatedArm, TrackerSample
+from .arm import SimulatedArm
 from .fidelity import KINEMATIC, Fidelity
-from .pcc import ArmLayout, ModuleGeometry, as_layout
 from .steady import SteadyState
-
-
-class Plant(Protocol):
-    """One trial: apply an action (2n − 1,), return the settled features (5,) (NaN: no measurement)."""
-
-    layout: ArmLayout
-
-    def measure_one(self, action: np.ndarray) -> np.ndarray: ...
-
-
-class StreamingArm(Protocol):
-    """What StreamingPlant drives: hold ``command`` (tendon shortenings, m) until t, return the
-    tracker samples due by then."""
-
-    def advance(self, t: float, command: np.ndarray) -> list[TrackerSample]: ...
-
-
-class StreamingEstimator(Protocol):
-    features: np.ndarray | None
-    settledness: float
-
-    def update(self, t: float, p: np.ndarray) -> None: ...
-    def reset(self) -> None: ...
 
 
 class ExactPlant:
@@ -89,7 +62,7 @@ class StreamingPlant:
         cpg: CPGConfig,
         arm: ArmLayout | ModuleGeometry,
         fidelity: Fidelity,
-        estimator: Callable[[float], StreamingEstimator],
+        estimator: Callable[[float], FeatureEstimator],
         rng: np.random.Generator,
         control_rate_hz: float = 100.0,
         settle_s: float = 1.0,

@@ -43,6 +43,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from softarm_core.plant import TrackerSample
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node
 from softarm_ros.params import (
@@ -54,7 +55,7 @@ from softarm_ros.params import (
 )
 from softarm_ros.stamps import nanoseconds_to_stamp, seconds_to_stamp, stamp_to_seconds
 
-from .arm import SimulatedArm, TrackerSample
+from .arm import SimulatedArm
 from .calibration import GEOMETRY_PARAMS, LISTS, ArmCalibration, SimModel
 from .command_track import CommandTrack
 from .fidelity import PRESETS, Fidelity

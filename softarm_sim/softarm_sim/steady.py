@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from softarm_core.features import fundamental_basis, sampled_features
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 from softarm_cpg.network import CPGConfig, locked_outputs, phase_offsets, validate_actions
-from softarm_estimator.features import fundamental_basis, sampled_features
 
 from .fidelity import KINEMATIC, Fidelity
-from .pcc import ArmLayout, ModuleGeometry, as_layout, kinematics
+from .pcc import kinematics
 
 DEFAULT_SAMPLES = 64  # the PCC map is smooth: 64 samples resolve its harmonics far past the 2nd
 

@@ -1,7 +1,7 @@
 """A physics twin of the tendon-driven arm in MuJoCo (docs/DESIGN.md §5, issue 8 item 1).
 
 Plain numpy + mujoco, no ROS. :func:`build_mjcf` writes an MJCF model from an
-:class:`~softarm_cpg.layout.ArmLayout` and a :class:`TwinParams` set (``config/twin.yaml``):
+:class:`~softarm_core.layout.ArmLayout` and a :class:`TwinParams` set (``config/twin.yaml``):
 
 * Each module is a chain of ``segments`` rigid links. Link k's joint sits at (k + ½)·h of the
   module (h = L0/segments), so the polygon of links is the chord polygon of a constant-curvature
@@ -39,12 +39,12 @@ from typing import Any
 
 import numpy as np
 
+from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
+from softarm_core.plant import FeatureEstimator, TrackerSample
 from softarm_cpg.network import phase_offsets
 
-from .arm import TrackerSample
 from .fidelity import Fidelity, TrackerNoise
-from .pcc import ArmLayout, ModuleGeometry, as_layout
-from .plant import StreamingEstimator, StreamingPlant
+from .plant import StreamingPlant
 
 # The tracker of a twin run unless told otherwise: the trakSTAR's default 80 Hz and the realistic
 # preset's 20 ms latency, no noise (the twin is about the arm's physics; noise is a sim_node
@@ -417,7 +417,7 @@ class TwinPlant(StreamingPlant):
     the twin as the arm. No closed form exists, so features are streaming ones only."""
 
     def __init__(self, cpg, layout: ArmLayout | ModuleGeometry,
-                 estimator: Callable[[float], StreamingEstimator], rng: np.random.Generator,
+                 estimator: Callable[[float], FeatureEstimator], rng: np.random.Generator,
                  params: TwinParams | None = None, fidelity: Fidelity = TWIN_TRACKER, **kwargs: Any) -> None:
         arm = TwinArm(layout, params, fidelity, rng)
         super().__init__(cpg, arm.layout, fidelity, estimator, rng, arm_model=arm, **kwargs)

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from softarm_sim.pcc import ACTUATOR_ANGLES, ModuleGeometry, tip_pose, tip_position
+from softarm_core.layout import ModuleGeometry
+from softarm_sim.pcc import ACTUATOR_ANGLES, tip_pose, tip_position
 
 pytestmark = pytest.mark.unit
 
@@ -135,7 +136,7 @@ def _reference_tip(x, layout):
 
 @pytest.mark.parametrize("modules", [1, 2])
 def test_cached_kinematics_match_the_module_chain(modules):
-    from softarm_sim.pcc import ArmLayout
+    from softarm_core.layout import ArmLayout
 
     layout = ArmLayout.uniform(modules)
     x = np.random.default_rng(modules).uniform(0, 0.04, (64, 3 * modules))
@@ -149,9 +150,9 @@ def test_cached_kinematics_match_the_module_chain(modules):
 @pytest.mark.parametrize("modules", [1, 2])
 @pytest.mark.parametrize("fidelity", ["kinematic", "realistic"])
 def test_exact_plant_single_trial_matches_the_batched_steady_state(modules, fidelity):
+    from softarm_core.layout import ArmLayout
     from softarm_cpg.network import CPGConfig
     from softarm_sim.fidelity import PRESETS
-    from softarm_sim.pcc import ArmLayout
     from softarm_sim.plant import ExactPlant
     from softarm_sim.steady import steady_features
 
@@ -179,9 +180,9 @@ def test_exact_plant_single_trial_matches_the_batched_steady_state(modules, fide
 def test_steady_tip_through_the_mix_equals_the_chain_of_its_tendon_signals(modules, fidelity):
     """SteadyState's tip skips the tendon signals (three terms through ArmKinematics.mix):
     the same tips as the PCC chain of steady_tendons, to rounding."""
+    from softarm_core.layout import ArmLayout
     from softarm_cpg.network import CPGConfig
     from softarm_sim.fidelity import PRESETS
-    from softarm_sim.pcc import ArmLayout
     from softarm_sim.steady import SteadyState
 
     layout = ArmLayout.uniform(modules)

@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("mujoco")  # the twin needs the mujoco wheel (requirements.txt)
 
-from softarm_cpg.layout import ArmLayout  # noqa: E402 (after the skip)
+from softarm_core.layout import ArmLayout  # noqa: E402 (after the skip)
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_estimator.lockin import LockInEstimator  # noqa: E402
 from softarm_sim.pcc import tip_position  # noqa: E402

@@ -28,13 +28,14 @@ from typing import Any
 
 import numpy as np
 
+from softarm_core.frames import Transform
 from softarm_drivers.emulators.pty_device import serve_until_stopped
 from softarm_drivers.emulators.rig import EmulatedRig
-from softarm_drivers.frames import Transform
 from softarm_drivers.tendon_map import TendonMap
 
 try:
-    from softarm_sim.pcc import ArmLayout, ModuleGeometry, tip_pose
+    from softarm_core.layout import ArmLayout, ModuleGeometry
+    from softarm_sim.pcc import tip_pose
 except ImportError as exc:  # a clear message instead of a traceback from the CLI
     raise ImportError(
         f"{exc}: pcc_rig needs softarm_sim (source the colcon workspace, or put the repo's "
@@ -57,13 +58,11 @@ TRACKER_KEYS = ("transform_translation", "transform_rpy_deg")
 def pcc_tip_fn(
     arm: ArmLayout | ModuleGeometry | None = None,
 ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """tip_fn for EmulatedRig: tendon metres -> (xyz, quaternion w, x, y, z) in the base frame."""
+    """tip_fn for EmulatedRig: tendon metres -> (xyz, quaternion x, y, z, w) in the base frame."""
     geo = arm or ModuleGeometry()
 
     def tip(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        position, q = tip_pose(np.asarray(x, dtype=float), geo)
-        # pcc gives ROS order (x, y, z, w); the trakSTAR side wants the scalar first.
-        return position, np.array([q[3], q[0], q[1], q[2]])
+        return tip_pose(np.asarray(x, dtype=float), geo)
 
     return tip
 

@@ -1,7 +1,7 @@
 """The emulated rig: Dynamixel goals -> tendon metres -> arm tip -> trakSTAR records.
 
 ``EmulatedRig(tip_fn)`` runs a DynamixelEmulator and a TrakstarEmulator whose pose comes from
-``tip_fn(tendon_metres) -> (xyz metres, quaternion wxyz)`` evaluated at the servos' present
+``tip_fn(tendon_metres) -> (xyz metres, quaternion (x, y, z, w))`` evaluated at the servos' present
 positions (mapped with the same TendonMap as motor_node). The tip is given in the arm base
 frame; ``tracker_from_base`` (the inverse of tracker_node's static transform) turns it into the
 transmitter's frame, so the driver recovers base-frame poses. Plug the PCC arm model in as
@@ -17,10 +17,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from softarm_core.frames import Transform, to_wxyz
 from softarm_drivers.emulators.dynamixel_emulator import DynamixelEmulator
 from softarm_drivers.emulators.pty_device import serve_until_stopped
 from softarm_drivers.emulators.trakstar_emulator import TrakstarEmulator
-from softarm_drivers.frames import Transform
 from softarm_drivers.tendon_map import TendonMap
 
 TipFn = Callable[[np.ndarray], tuple[Sequence[float], Sequence[float]]]
@@ -30,7 +30,7 @@ def straight_tip(
     x: np.ndarray, length: float = 0.25
 ) -> tuple[tuple[float, float, float], tuple[float, ...]]:
     """Placeholder until the PCC model is plugged in: the tip moves down the axis by mean(x)."""
-    return (0.0, 0.0, length - float(np.mean(x))), (1.0, 0.0, 0.0, 0.0)
+    return (0.0, 0.0, length - float(np.mean(x))), (0.0, 0.0, 0.0, 1.0)
 
 
 class EmulatedRig:
@@ -61,7 +61,8 @@ class EmulatedRig:
 
     def _pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         xyz, q = self.tip_fn(self.tendon_metres())
-        return self._tracker_from_base.apply(xyz, q)
+        p, q_tracker = self._tracker_from_base.apply(xyz, q)
+        return p, to_wxyz(q_tracker)  # the trakSTAR sends the scalar first
 
     def start(self) -> EmulatedRig:
         self.dynamixel.start()
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "--tip-fn", help="module:function mapping tendon metres to (xyz, wxyz)"
+        "--tip-fn", help="module:function mapping tendon metres to (xyz, quaternion x, y, z, w)"
     )
     parser.add_argument("--dynamixel-link", help="stable path for the motor bus")
     parser.add_argument("--trakstar-link", help="stable path for the tracker")

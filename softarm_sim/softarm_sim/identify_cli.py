@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_open
+from softarm_core.atomic import atomic_open
+
 from .identify import (
     MAX_EXCITATION_S,
     ExcitationDesign,

@@ -11,10 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
-from softarm_learner.cacla import Exploration
-from softarm_learner.experiment import (
+from softarm_experiment.experiment import (
     ExperimentConfig,
     build_workspace,
     evaluate,
@@ -22,6 +21,7 @@ from softarm_learner.experiment import (
     new_policy,
     run_experiment,
 )
+from softarm_learner.cacla import Exploration
 from softarm_learner.learner import LearnSettings
 from softarm_learner.local_linear import LocalLinearError, LocalLinearInverse
 from softarm_learner.policy import Policy

@@ -9,9 +9,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_experiment.experiment import ExperimentConfig, build_workspace, new_policy
 from softarm_learner.cacla import Exploration
-from softarm_learner.experiment import ExperimentConfig, build_workspace, new_policy
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
 from softarm_learner.target_session import (
@@ -27,7 +28,6 @@ from softarm_learner.target_session import (
     TargetSession,
     validate_request,
 )
-from softarm_sim.pcc import ModuleGeometry
 from softarm_sim.plant import ExactPlant
 
 pytestmark = pytest.mark.unit

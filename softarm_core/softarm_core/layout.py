@@ -165,3 +165,8 @@ def phase_range_deg(layout: ArmLayout, tendon_index: int, halfwidth_deg: float) 
     """Nominal ψ of a 0-based oscillator index (> 0) ± halfwidth, degrees."""
     nominal = math.degrees(float(layout.nominal_phases()[tendon_index - 1]))
     return nominal - halfwidth_deg, nominal + halfwidth_deg
+
+
+def as_layout(arm: ArmLayout | ModuleGeometry) -> ArmLayout:
+    """A single ModuleGeometry stands for the one-module arm."""
+    return arm if isinstance(arm, ArmLayout) else ArmLayout((arm,))

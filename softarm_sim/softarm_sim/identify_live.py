@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
 from softarm_ros.node import run_node
 from softarm_ros.stamps import seconds_to_stamp, stamp_to_seconds
 

@@ -35,11 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
-from softarm_sim.calibration import ArmCalibration, SimModel, matrix_rpy, quat_multiply
-from softarm_sim.pcc import tip_pose, tip_position
+from softarm_core.atomic import atomic_open
+from softarm_core.frames import matrix_rpy, quat_multiply
+from softarm_core.layout import ArmLayout, ModuleGeometry
 
-from .atomic import atomic_open
+from .calibration import ArmCalibration, SimModel
+from .pcc import tip_pose, tip_position
 
 MAX_EXCITATION_S = 60.0
 MIN_EXCITATION_S = 5.0

@@ -1,6 +1,6 @@
 """The paper's simulation experiment (docs/DESIGN.md §9): workspace, split, training, evaluation.
 
-Plain numpy; the command-line front end is :mod:`softarm_learner.cli`.
+Plain numpy; the command-line front end is :mod:`softarm_experiment.cli`.
 """
 
 from __future__ import annotations
@@ -12,21 +12,21 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from softarm_cpg.layout import ArmLayout
+from softarm_core.layout import ArmLayout
+from softarm_core.plant import Plant
 from softarm_cpg.network import CPGConfig
+from softarm_learner.cacla import CACLA, Exploration
+from softarm_learner.learner import Learner, LearnSettings
+from softarm_learner.policy import Policy
+from softarm_learner.rbf import RBFEncoder
+from softarm_learner.reward import WORST_REWARD, amplitude_ranges, error
+from softarm_learner.spaces import ActionSpace, StateSpace
+from softarm_learner.target_session import TargetRequest, TargetSession, run_session
+from softarm_learner.workspace_fit import INIT_CHOICES, fit_actor
 from softarm_sim.arm import SimulatedArm
 from softarm_sim.calibration import CalibratedExactPlant, SimModel, load_sim_model
 from softarm_sim.fidelity import PRESETS
-from softarm_sim.plant import ExactPlant, Plant, StreamingPlant
-
-from .cacla import CACLA, Exploration
-from .learner import Learner, LearnSettings
-from .policy import Policy
-from .rbf import RBFEncoder
-from .reward import WORST_REWARD, amplitude_ranges, error
-from .spaces import ActionSpace, StateSpace
-from .target_session import TargetRequest, TargetSession, run_session
-from .workspace_fit import INIT_CHOICES, fit_actor
+from softarm_sim.plant import ExactPlant, StreamingPlant
 
 FEATURE_SOURCES = ("exact", "lockin", "adaptive")
 # The PCC presets, and the MuJoCo twin (softarm_sim.twin): no closed form, lock-in features only.

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from softarm_cpg.layout import ArmLayout
+from softarm_core.atomic import atomic_open, write_json
+from softarm_core.layout import ArmLayout
+from softarm_learner.spaces import AMPLITUDE_M, INTER_MODULE_DEG, PHASE_21_DEG, PHASE_31_DEG, ActionSpace
+from softarm_learner.workspace_fit import INIT_CHOICES
 
-from .atomic import atomic_open, write_json
 from .experiment import FEATURE_SOURCES, FIDELITIES, ExperimentConfig, ExperimentResult, run_experiment
-from .spaces import AMPLITUDE_M, INTER_MODULE_DEG, PHASE_21_DEG, PHASE_31_DEG, ActionSpace
-from .workspace_fit import INIT_CHOICES
 
 # --quick: the same protocol on a smaller workspace and budget; well under a minute here.
 QUICK = {"workspace_size": 600, "epochs": 4, "first_iterations": 200, "later_iterations": 20}

@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from softarm_cpg.layout import ArmLayout, ModuleGeometry
+from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
-from softarm_learner import identify_cli
-from softarm_learner.experiment import ExperimentConfig, make_plant
-from softarm_learner.identify import (
+from softarm_sim import identify_cli
+from softarm_sim.arm import SimulatedArm
+from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel, load_sim_model
+from softarm_sim.fidelity import REALISTIC, Fidelity
+from softarm_sim.identify import (
     ExcitationDesign,
     IdentifyError,
     Recording,
@@ -23,9 +25,6 @@ from softarm_learner.identify import (
     overlay_text,
     write_overlay,
 )
-from softarm_sim.arm import SimulatedArm
-from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel, load_sim_model
-from softarm_sim.fidelity import REALISTIC, Fidelity
 
 pytestmark = pytest.mark.unit
 
@@ -119,15 +118,6 @@ def test_overlay_trains_the_identified_model(fitted, tmp_path: Path) -> None:
     got = CalibratedExactPlant(cpg, model).measure(actions)
     np.testing.assert_allclose(got[:, :3], want[:, :3], rtol=0.03, atol=3e-4)
     np.testing.assert_allclose(got[:, 3:], want[:, 3:], atol=0.03)
-    # softarm-experiment --sim-params builds that plant.
-    config = ExperimentConfig(workspace_size=20, sim_params=str(path))
-    plant = make_plant(config, np.random.default_rng(0))
-    assert isinstance(plant, CalibratedExactPlant)
-    np.testing.assert_allclose(plant.measure(actions), got)
-    streaming = make_plant(replace(config, features="lockin"), np.random.default_rng(0))
-    assert streaming.arm.calibration == model.calibration
-    with pytest.raises(ValueError, match="2 modules"):
-        ExperimentConfig(workspace_size=20, sim_params=str(path), modules=2)
 
 
 def test_bad_input_is_refused_and_nothing_is_written(tmp_path: Path) -> None:

@@ -3,13 +3,16 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
-from softarm_learner.cli import main
-from softarm_learner.experiment import (
+from softarm_experiment.cli import main
+from softarm_experiment.experiment import (
     ExperimentConfig,
     build_workspace,
     evaluate,
@@ -21,8 +24,8 @@ from softarm_learner.experiment import (
 )
 from softarm_learner.reward import error
 from softarm_learner.spaces import ActionSpace
+from softarm_sim.calibration import CalibratedExactPlant, load_sim_model
 from softarm_sim.fidelity import PRESETS
-from softarm_sim.pcc import ModuleGeometry
 from softarm_sim.steady import steady_features
 
 pytestmark = pytest.mark.unit
@@ -110,7 +113,7 @@ def test_command_writes_metrics_policy_datasets_and_plots(tmp_path):
 
 
 def test_command_help_and_bad_options():
-    from softarm_learner.cli import build_parser
+    from softarm_experiment.cli import build_parser
 
     text = build_parser().format_help()
     for option in ("--seed", "--workspace-size", "--epochs", "--first-iterations", "--later-iterations",
@@ -120,7 +123,7 @@ def test_command_help_and_bad_options():
     with pytest.raises(SystemExit) as exc:
         main(["--first-rate", "-1"])
     assert exc.value.code == 2
-    proc = subprocess.run([sys.executable, "-m", "softarm_learner.cli", "--epochs", "0"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "softarm_experiment.cli", "--epochs", "0"], capture_output=True,
                           text=True)
     assert proc.returncode == 2 and "epochs must be >= 1" in proc.stderr
 
@@ -152,3 +155,20 @@ def test_training_continues_from_a_saved_policy(tmp_path):
                            actions=ActionSpace.for_layout(amplitude=(0.001, 0.01)), **TINY)
     with pytest.raises(ValueError, match="action ranges"):
         run_experiment(bad)
+
+
+def test_sim_params_overlay_builds_the_calibrated_plant(tmp_path: Path) -> None:
+    """softarm-experiment --sim-params trains on the arm an overlay (e.g. softarm-identify's) describes."""
+    path = tmp_path / "identified.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    tendon_gains: [1.1, 0.9, 1.0]\n"
+                    "    tendon_offsets: [0.001, 0.0, -0.001]\n    actuator_lag_s: 0.03\n")
+    model = load_sim_model(path)
+    config = ExperimentConfig(workspace_size=20, sim_params=str(path))
+    plant = make_plant(config, np.random.default_rng(0))
+    assert isinstance(plant, CalibratedExactPlant)
+    actions = np.array([[0.01, 0.015, 0.012, 2.1, 4.2], [0.018, 0.006, 0.01, 1.9, 4.3]])
+    np.testing.assert_allclose(plant.measure(actions), CalibratedExactPlant(CPGConfig(), model).measure(actions))
+    streaming = make_plant(replace(config, features="lockin"), np.random.default_rng(0))
+    assert streaming.arm.calibration == model.calibration
+    with pytest.raises(ValueError, match="2 modules"):
+        ExperimentConfig(workspace_size=20, sim_params=str(path), modules=2)

@@ -10,7 +10,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .atomic import atomic_open  # noqa: E402
+from softarm_core.atomic import atomic_open  # noqa: E402
 
 PAPER = {"repeatability": 0.1508, "generalization": 0.1672}
 

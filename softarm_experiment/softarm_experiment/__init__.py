@@ -1,0 +1,1 @@
+"""The paper's batch experiment on the simulated arm (softarm-experiment)."""
