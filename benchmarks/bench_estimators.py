@@ -58,8 +58,9 @@ def sample_times(rng: np.random.Generator, duration: float, rate: float, jitter:
     return t - t[0]
 
 
-def tracker_measurement(rng: np.random.Generator, p: NDArray[np.float64], rate: float, noise: float,
-                        bias: float) -> NDArray[np.float64]:
+def tracker_measurement(
+    rng: np.random.Generator, p: NDArray[np.float64], rate: float, noise: float, bias: float
+) -> NDArray[np.float64]:
     """What the trakSTAR reports for true positions p (n, 3): white noise (std `noise`), a slowly
     varying bias (OU, std `bias`, correlation 60 s), 16-bit quantisation over 36 inch."""
     n = len(p)
@@ -103,8 +104,17 @@ def synthetic_trajectory(
     return Trajectory(t=t, p=tracker_measurement(rng, p, rate, noise, bias), features=exact, frequency_hz=frequency)
 
 
-def arm_trajectory(rng: np.random.Generator, *, duration: float, rate: float, frequency: float, noise: float,
-                   bias: float, jitter: float, **_: object) -> Trajectory:
+def arm_trajectory(
+    rng: np.random.Generator,
+    *,
+    duration: float,
+    rate: float,
+    frequency: float,
+    noise: float,
+    bias: float,
+    jitter: float,
+    **_: object,
+) -> Trajectory:
     """The simulated arm: a random CPG action from the paper's simulation box at steady state,
     the PCC module's tip at the sample times, then the tracker's noise, bias and quantisation."""
     from softarm_core.layout import ModuleGeometry
@@ -117,15 +127,18 @@ def arm_trajectory(rng: np.random.Generator, *, duration: float, rate: float, fr
     action = SIMULATION_ACTIONS.sample(1, rng)[0]
     t = sample_times(rng, duration, rate, jitter)
     p = tip_position(steady_outputs(action, t, cfg), geometry)
-    return Trajectory(t=t, p=tracker_measurement(rng, p, rate, noise, bias),
-                      features=steady_features(action, cfg, geometry), frequency_hz=frequency)
+    return Trajectory(
+        t=t,
+        p=tracker_measurement(rng, p, rate, noise, bias),
+        features=steady_features(action, cfg, geometry),
+        frequency_hz=frequency,
+    )
 
 
 SOURCES = {"synthetic": synthetic_trajectory, "arm": arm_trajectory}
 
 
-def run(est: StreamingEstimator, traj: Trajectory) -> tuple[
-        NDArray[np.float64], NDArray[np.float64], float]:
+def run(est: StreamingEstimator, traj: Trajectory) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Features ((n, 5), NaN before the first) and settledness (n,) after every sample, and
     the µs per sample of update + features + settledness (what the node does per pose)."""
     feats = np.full((traj.t.size, 5), np.nan)
@@ -149,8 +162,12 @@ def update_cost_us(est: StreamingEstimator, traj: Trajectory) -> float:
 
 
 def convergence_time(
-    t: NDArray[np.float64], feats: NDArray[np.float64], exact: NDArray[np.float64],
-    amp_tol: float, phase_tol: float, tol_ref: str = "own",
+    t: NDArray[np.float64],
+    feats: NDArray[np.float64],
+    exact: NDArray[np.float64],
+    amp_tol: float,
+    phase_tol: float,
+    tol_ref: str = "own",
 ) -> float:
     """First time from which every later estimate is within tolerance; inf if none.
 
@@ -178,37 +195,53 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     ap.add_argument("--seed", type=int, default=0, help="random seed of the trajectories")
-    ap.add_argument("--source", choices=tuple(SOURCES), default="synthetic",
-                    help="synthetic: random sinusoids with a 2nd harmonic; arm: random CPG actions driving "
-                    "the simulated PCC module (amplitude options then do not apply)")
+    ap.add_argument(
+        "--source",
+        choices=tuple(SOURCES),
+        default="synthetic",
+        help="synthetic: random sinusoids with a 2nd harmonic; arm: random CPG actions driving "
+        "the simulated PCC module (amplitude options then do not apply)",
+    )
     ap.add_argument("--trials", type=int, default=20, help="number of random trajectories")
-    ap.add_argument("--duration", type=float, default=40.0,
-                    help="length of each trajectory, s (convergence must hold until its end)")
-    ap.add_argument("--rate", type=float, default=80.0,
-                    help="tracker sample rate, Hz (trakSTAR: 20-255)")
-    ap.add_argument("--frequency", type=float, default=0.5,
-                    help="known trajectory (CPG) frequency nu, Hz")
-    ap.add_argument("--noise", type=float, default=2e-4,
-                    help="std of the white position noise per axis, m")
-    ap.add_argument("--bias", type=float, default=3e-4,
-                    help="std of the slowly varying position bias per axis, m (0: none)")
-    ap.add_argument("--jitter", type=float, default=0.2,
-                    help="timestamp jitter, peak-to-peak, in sample intervals (< 1)")
+    ap.add_argument(
+        "--duration",
+        type=float,
+        default=40.0,
+        help="length of each trajectory, s (convergence must hold until its end)",
+    )
+    ap.add_argument("--rate", type=float, default=80.0, help="tracker sample rate, Hz (trakSTAR: 20-255)")
+    ap.add_argument("--frequency", type=float, default=0.5, help="known trajectory (CPG) frequency nu, Hz")
+    ap.add_argument("--noise", type=float, default=2e-4, help="std of the white position noise per axis, m")
+    ap.add_argument(
+        "--bias", type=float, default=3e-4, help="std of the slowly varying position bias per axis, m (0: none)"
+    )
+    ap.add_argument(
+        "--jitter", type=float, default=0.2, help="timestamp jitter, peak-to-peak, in sample intervals (< 1)"
+    )
     ap.add_argument("--amp-min", type=float, default=3e-3, help="smallest fundamental amplitude, m")
     ap.add_argument("--amp-max", type=float, default=2e-2, help="largest fundamental amplitude, m")
-    ap.add_argument("--harmonic", type=float, default=0.6,
-                    help="largest second-harmonic amplitude as a fraction of the fundamental")
-    ap.add_argument("--amp-tol", type=float, default=0.02,
-                    help="convergence tolerance on each amplitude, relative")
-    ap.add_argument("--phase-tol-deg", type=float, default=2.0,
-                    help="convergence tolerance on each phase difference, degrees")
-    ap.add_argument("--tol-ref", choices=("own", "max"), default="own",
-                    help="own: tolerances relative to each feature; max: amplitude tolerance relative to the "
-                    "largest amplitude, phase tolerance widened for small axes (see convergence_time)")
-    ap.add_argument("--lockin-periods", type=float, default=1.0,
-                    help="lock-in window length, periods")
-    ap.add_argument("--estimators", nargs="+", choices=("lockin", "adaptive"),
-                    default=["lockin", "adaptive"], help="which estimators to run")
+    ap.add_argument(
+        "--harmonic", type=float, default=0.6, help="largest second-harmonic amplitude as a fraction of the fundamental"
+    )
+    ap.add_argument("--amp-tol", type=float, default=0.02, help="convergence tolerance on each amplitude, relative")
+    ap.add_argument(
+        "--phase-tol-deg", type=float, default=2.0, help="convergence tolerance on each phase difference, degrees"
+    )
+    ap.add_argument(
+        "--tol-ref",
+        choices=("own", "max"),
+        default="own",
+        help="own: tolerances relative to each feature; max: amplitude tolerance relative to the "
+        "largest amplitude, phase tolerance widened for small axes (see convergence_time)",
+    )
+    ap.add_argument("--lockin-periods", type=float, default=1.0, help="lock-in window length, periods")
+    ap.add_argument(
+        "--estimators",
+        nargs="+",
+        choices=("lockin", "adaptive"),
+        default=["lockin", "adaptive"],
+        help="which estimators to run",
+    )
     args = ap.parse_args(argv)
     if not 0.0 <= args.jitter < 1.0:
         ap.error("--jitter must be in [0, 1)")
@@ -234,21 +267,33 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     trajs = [
         SOURCES[args.source](
-            rng, duration=args.duration, rate=args.rate, frequency=args.frequency,
-            noise=args.noise, bias=args.bias, jitter=args.jitter,
-            amp_range=(args.amp_min, args.amp_max), harmonic=args.harmonic,
+            rng,
+            duration=args.duration,
+            rate=args.rate,
+            frequency=args.frequency,
+            noise=args.noise,
+            bias=args.bias,
+            jitter=args.jitter,
+            amp_range=(args.amp_min, args.amp_max),
+            harmonic=args.harmonic,
         )
         for _ in range(args.trials)
     ]
     period = 1.0 / args.frequency
     phase_tol = math.radians(args.phase_tol_deg)
-    print(f"{args.trials} trajectories of {args.duration:g} s at {args.rate:g} Hz, "
-          f"nu = {args.frequency:g} Hz (period {period:g} s), noise {args.noise * 1e3:g} mm, "
-          f"bias {args.bias * 1e3:g} mm, LSB {TRAKSTAR_LSB_M * 1e6:.1f} um")
-    print(f"converged = within {100 * args.amp_tol:g} % amplitude and {args.phase_tol_deg:g} deg "
-          f"phase until the end; paper: ~{PAPER_CONVERGENCE_S:g} s")
-    header = (f"{'estimator':<10} {'median s':>9} {'worst s':>9} {'median T':>9} {'worst T':>9} "
-              f"{'failed':>7} {'settled s':>10} {'us/update':>10} {'us/sample':>10}")
+    print(
+        f"{args.trials} trajectories of {args.duration:g} s at {args.rate:g} Hz, "
+        f"nu = {args.frequency:g} Hz (period {period:g} s), noise {args.noise * 1e3:g} mm, "
+        f"bias {args.bias * 1e3:g} mm, LSB {TRAKSTAR_LSB_M * 1e6:.1f} um"
+    )
+    print(
+        f"converged = within {100 * args.amp_tol:g} % amplitude and {args.phase_tol_deg:g} deg "
+        f"phase until the end; paper: ~{PAPER_CONVERGENCE_S:g} s"
+    )
+    header = (
+        f"{'estimator':<10} {'median s':>9} {'worst s':>9} {'median T':>9} {'worst T':>9} "
+        f"{'failed':>7} {'settled s':>10} {'us/update':>10} {'us/sample':>10}"
+    )
     print(header)
     print("-" * len(header))
     for name in args.estimators:
@@ -263,13 +308,17 @@ def main(argv: list[str] | None = None) -> int:
         arr = np.array(times)
         failed = int(np.count_nonzero(~np.isfinite(arr)))
         med, worst = float(np.median(arr)), float(arr.max())
-        print(f"{name:<10} {med:9.2f} {worst:9.2f} {med / period:9.2f} {worst / period:9.2f} "
-              f"{failed:>7d} {float(np.median(settle_times)):10.2f} {upd:10.1f} "
-              f"{float(np.median(costs)):10.1f}")
-    print(f"\nmedian/worst s, T: time (s, periods) from which the features stay within tolerance;"
-          f" failed: trials never converged for good.\nsettled s: median time to the first "
-          f"settledness >= {SETTLED:g}. us/update: update() alone; us/sample: update + features "
-          f"+ settledness; CPU time of this process.")
+        print(
+            f"{name:<10} {med:9.2f} {worst:9.2f} {med / period:9.2f} {worst / period:9.2f} "
+            f"{failed:>7d} {float(np.median(settle_times)):10.2f} {upd:10.1f} "
+            f"{float(np.median(costs)):10.1f}"
+        )
+    print(
+        f"\nmedian/worst s, T: time (s, periods) from which the features stay within tolerance;"
+        f" failed: trials never converged for good.\nsettled s: median time to the first "
+        f"settledness >= {SETTLED:g}. us/update: update() alone; us/sample: update + features "
+        f"+ settledness; CPU time of this process."
+    )
     print("\nreproduce with:\n  " + reproduce_command(args))
     return 0
 

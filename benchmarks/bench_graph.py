@@ -54,8 +54,12 @@ def percentiles(values: list[float] | np.ndarray, scale: float = 1e3) -> dict[st
     v = np.asarray(values, dtype=float) * scale
     if v.size == 0:
         return {"n": 0, "p50": float("nan"), "p99": float("nan"), "max": float("nan")}
-    return {"n": int(v.size), "p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)),
-            "max": float(v.max())}
+    return {
+        "n": int(v.size),
+        "p50": float(np.percentile(v, 50)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+    }
 
 
 class Timing:
@@ -94,18 +98,27 @@ class Timing:
         with self.lock:
             out: dict[str, Any] = {}
             for topic in self.recv:
-                out[topic] = {"inter_arrival_ms": percentiles(np.diff(self.recv[topic])),
-                              "stamp_interval_ms": percentiles(np.diff(self.stamps[topic]))}
+                out[topic] = {
+                    "inter_arrival_ms": percentiles(np.diff(self.recv[topic])),
+                    "stamp_interval_ms": percentiles(np.diff(self.stamps[topic])),
+                }
             out["pose_to_features_latency_ms"] = percentiles(self.latency)
             return out
 
 
-def run_phase(args: argparse.Namespace, env: dict[str, str], policy: Path, time_scale: float, log_dir: Path,
-              frequency: float) -> dict[str, Any]:
+def run_phase(
+    args: argparse.Namespace, env: dict[str, str], policy: Path, time_scale: float, log_dir: Path, frequency: float
+) -> dict[str, Any]:
     sim = time_scale > 0
     # Real time: one features message per pose, so every pose's latency is seen.
-    config = RigConfig(time_scale=time_scale, policy_file=policy, save_file=log_dir / "learned.npz",
-                       frequency_hz=frequency, seed=args.seed, estimator_rate_hz=20.0 if sim else 0.0)
+    config = RigConfig(
+        time_scale=time_scale,
+        policy_file=policy,
+        save_file=log_dir / "learned.npz",
+        frequency_hz=frequency,
+        seed=args.seed,
+        estimator_rate_hz=20.0 if sim else 0.0,
+    )
     timing = Timing()
     rig = Rig(config, log_dir, env)
     graph = None
@@ -132,20 +145,38 @@ def run_phase(args: argparse.Namespace, env: dict[str, str], policy: Path, time_
                 raise RigError(f"reproduce request failed: {row.message}")
             rows.append(row)
         timing.active = False
-        results["reproduce"] = {"wall_s": [r.wall_s for r in rows], "sim_s": [r.sim_s for r in rows],
-                                "error": [r.error for r in rows]}
+        results["reproduce"] = {
+            "wall_s": [r.wall_s for r in rows],
+            "sim_s": [r.sim_s for r in rows],
+            "error": [r.error for r in rows],
+        }
         if sim and args.learn_iterations > 0:
             worst = max(rows, key=lambda r: r.error)
             tolerance = min(args.learn_tolerance, 0.5 * worst.error)  # as softarm-demo: something to learn
             row = Row("learn", "learn", worst.sd_index, worst.target, worst.sd_action)
-            print(f"sim time: a learn request (error {worst.error:.4f}, tolerance {tolerance:.4g}, "
-                  f"<= {args.learn_iterations} iterations) ...", file=sys.stderr, flush=True)
-            graph.call(row, rig, args.timeout * args.learn_iterations, max_iterations=args.learn_iterations,
-                       tolerance=tolerance)
-            results["learn"] = {"wall_s": row.wall_s, "sim_s": row.sim_s, "iterations": row.iterations,
-                                "tolerance": tolerance,
-                                "error_before": worst.error, "error": row.error, "message": row.message,
-                                "converged": row.message.startswith("converged")}
+            print(
+                f"sim time: a learn request (error {worst.error:.4f}, tolerance {tolerance:.4g}, "
+                f"<= {args.learn_iterations} iterations) ...",
+                file=sys.stderr,
+                flush=True,
+            )
+            graph.call(
+                row,
+                rig,
+                args.timeout * args.learn_iterations,
+                max_iterations=args.learn_iterations,
+                tolerance=tolerance,
+            )
+            results["learn"] = {
+                "wall_s": row.wall_s,
+                "sim_s": row.sim_s,
+                "iterations": row.iterations,
+                "tolerance": tolerance,
+                "error_before": worst.error,
+                "error": row.error,
+                "message": row.message,
+                "converged": row.message.startswith("converged"),
+            }
         if sim:
             results["clock_speed"] = (graph.now() - sim0) / (time.monotonic() - wall0)
         else:
@@ -162,17 +193,25 @@ def fmt(p: dict[str, float]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--policy", type=Path, default=DEFAULT_POLICY,
-                    help="trained policy (its workspace.npz beside it); trained with softarm-experiment --quick "
-                    "when missing")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    ap.add_argument(
+        "--policy",
+        type=Path,
+        default=DEFAULT_POLICY,
+        help="trained policy (its workspace.npz beside it); trained with softarm-experiment --quick when missing",
+    )
     ap.add_argument("--duration", type=float, default=10.0, help="real-time jitter/latency window, wall s")
     ap.add_argument("--time-scale", type=float, default=10.0, help="sim-time phase: sim s per wall s")
     ap.add_argument("--repeats", type=int, default=5, help="reproduce requests per phase (held-out targets)")
     ap.add_argument("--learn-iterations", type=int, default=30, help="learn request budget (0: no learn request)")
-    ap.add_argument("--learn-tolerance", type=float, default=0.02,
-                    help="the learn request converges below this (or half its starting error, if lower)")
+    ap.add_argument(
+        "--learn-tolerance",
+        type=float,
+        default=0.02,
+        help="the learn request converges below this (or half its starting error, if lower)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="targets, simulator and exploration seed")
     ap.add_argument("--timeout", type=float, default=60.0, help="wall s allowed for start-up and per request")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
@@ -184,8 +223,10 @@ def main(argv: list[str] | None = None) -> int:
         real = run_phase(args, env, policy, 0.0, Path(tmp) / "real", frequency)
         simt = run_phase(args, env, policy, args.time_scale, Path(tmp) / "sim", frequency)
 
-    print(f"\nROS 2 graph on the simulated rig (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
-          f"load {os.getloadavg()[0]:.1f})")
+    print(
+        f"\nROS 2 graph on the simulated rig (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
+        f"load {os.getloadavg()[0]:.1f})"
+    )
     print("real time, 100 Hz loops, times in ms:")
     for topic in ("cpg/command", "tracker/pose"):
         print(f"  {topic:14s} inter-arrival  {fmt(real[topic]['inter_arrival_ms'])}")
@@ -193,16 +234,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  pose → features latency       {fmt(real['pose_to_features_latency_ms'])}")
     rw = np.median(real["reproduce"]["wall_s"])
     sw, ss = np.median(simt["reproduce"]["wall_s"]), np.median(simt["reproduce"]["sim_s"])
-    print(f"reproduce request (median of {args.repeats}): real time {rw:.2f} s; sim time {sw:.2f} s wall = "
-          f"{ss:.2f} s sim")
+    print(
+        f"reproduce request (median of {args.repeats}): real time {rw:.2f} s; sim time {sw:.2f} s wall = {ss:.2f} s sim"
+    )
     if "learn" in simt:
         ln = simt["learn"]
-        print(f"learn request (tolerance {ln['tolerance']:.4f}): {ln['iterations']} iterations, error "
-              f"{ln['error_before']:.4f} → {ln['error']:.4f} "
-              f"({'converged' if ln['converged'] else 'not converged'}), {ln['wall_s']:.2f} s wall = "
-              f"{ln['sim_s']:.2f} s sim ({ln['sim_s'] / max(ln['iterations'], 1):.2f} s sim per iteration)")
-    print(f"sim-time speed-up: /clock at {simt['clock_speed']:.2f}x real time (asked {args.time_scale:g}x); "
-          f"reproduce wall time {rw / sw:.1f}x shorter than in real time")
+        print(
+            f"learn request (tolerance {ln['tolerance']:.4f}): {ln['iterations']} iterations, error "
+            f"{ln['error_before']:.4f} → {ln['error']:.4f} "
+            f"({'converged' if ln['converged'] else 'not converged'}), {ln['wall_s']:.2f} s wall = "
+            f"{ln['sim_s']:.2f} s sim ({ln['sim_s'] / max(ln['iterations'], 1):.2f} s sim per iteration)"
+        )
+    print(
+        f"sim-time speed-up: /clock at {simt['clock_speed']:.2f}x real time (asked {args.time_scale:g}x); "
+        f"reproduce wall time {rw / sw:.1f}x shorter than in real time"
+    )
     rerun = ["python", "benchmarks/bench_graph.py", *(shlex.quote(a) for a in (argv or sys.argv[1:]))]
     print(f"\nrerun: {' '.join(rerun)}")
     if args.json:

@@ -34,9 +34,11 @@ from softarm_sim.fidelity import REALISTIC  # noqa: E402
 from softarm_sim.identify import ExcitationDesign, Recording, excitation, gauge, identify, table  # noqa: E402
 
 DELAY_S = 0.1
-HIDDEN = SimModel(ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
-                  ArmCalibration((1.0, 0.9, 1.0), (0.001, -0.0005, 0.0005), (0.05, -0.02, 0.3), (5.0, -3.0, 30.0)),
-                  0.05)
+HIDDEN = SimModel(
+    ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
+    ArmCalibration((1.0, 0.9, 1.0), (0.001, -0.0005, 0.0005), (0.05, -0.02, 0.3), (5.0, -3.0, 30.0)),
+    0.05,
+)
 
 
 def simulate(truth: SimModel, duration_s: float, seed: int, drift: bool) -> Recording:
@@ -83,13 +85,17 @@ def main() -> int:
         phase = np.degrees(np.abs(np.angle(np.exp(1j * (got[:, 3:] - want[:, 3:])))))[moving]
         print(f"\n== seed {seed}: {args.duration:g} s excitation, {result.poses} poses, fit {cpu:.1f} s CPU")
         print(table(result, HIDDEN, DELAY_S - 0.005 + REALISTIC.latency_s))
-        print(f"steady features of 500 random actions, identified vs hidden arm: amplitude error median "
-              f"{np.median(amp):.3f} mm, max {amp.max():.3f} mm; phase error (axes moving >= 1 mm) median "
-              f"{np.median(phase):.2f} deg, max {phase.max():.2f} deg")
-    print(f"\nworst over {args.seeds} seeds ({args.duration:g} s each, "
-          f"{'positions only' if args.positions_only else 'positions + orientation'}, "
-          f"{'no drift' if args.no_drift else 'drifting tracker bias'}): "
-          + ", ".join(f"{k} {100 * v:.2f} %" for k, v in worst.items()))
+        print(
+            f"steady features of 500 random actions, identified vs hidden arm: amplitude error median "
+            f"{np.median(amp):.3f} mm, max {amp.max():.3f} mm; phase error (axes moving >= 1 mm) median "
+            f"{np.median(phase):.2f} deg, max {phase.max():.2f} deg"
+        )
+    print(
+        f"\nworst over {args.seeds} seeds ({args.duration:g} s each, "
+        f"{'positions only' if args.positions_only else 'positions + orientation'}, "
+        f"{'no drift' if args.no_drift else 'drifting tracker bias'}): "
+        + ", ".join(f"{k} {100 * v:.2f} %" for k, v in worst.items())
+    )
     return 0
 
 

@@ -48,8 +48,9 @@ SCENARIOS = {
     # noise, drift and quantisation, features from the streaming lock-in estimator. Start from the
     # paper-protocol policy (trained on the kinematic simulator), measure SD on this plant
     # (400 trials) and fine-tune for one epoch of at most 20 trials per target.
-    "realistic-lockin": ExperimentConfig(features="lockin", fidelity="realistic", workspace_size=400, epochs=1,
-                                         first_iterations=20, first_rate=0.1),
+    "realistic-lockin": ExperimentConfig(
+        features="lockin", fidelity="realistic", workspace_size=400, epochs=1, first_iterations=20, first_rate=0.1
+    ),
     # Use every trial (issue 8): the actors fitted to the SD1 workspace pairs before CACLA starts
     # (ridge least squares on the RBF features); presentations start with the fit's guess.
     "workspace-fit": ExperimentConfig(init="workspace"),
@@ -67,8 +68,14 @@ def run_local_linear(config: ExperimentConfig) -> ExperimentResult:
     plant = make_plant(config, rng)
     ws = build_workspace(config, plant, rng)
     ranges = amplitude_ranges(ws.features)
-    learner = LocalLinearInverse.from_workspace(ws.actions[ws.train], ws.features[ws.train], config.actions, ranges,
-                                                config.layout, metadata={"seed": config.seed})
+    learner = LocalLinearInverse.from_workspace(
+        ws.actions[ws.train],
+        ws.features[ws.train],
+        config.actions,
+        ranges,
+        config.layout,
+        metadata={"seed": config.seed},
+    )
     rep, _ = evaluate(learner, plant, ws.features[ws.train])
     gen, _ = evaluate(learner, plant, ws.features[ws.test])
     dist = nearest_training_distance(ws.features[ws.test], ws.features[ws.train], ranges)
@@ -100,8 +107,9 @@ def arm_trials(metrics: dict) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scenario", choices=sorted(SCENARIOS), action="append",
-                   help="scenario to run (repeatable); default: all")
+    p.add_argument(
+        "--scenario", choices=sorted(SCENARIOS), action="append", help="scenario to run (repeatable); default: all"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--modules", type=int, default=1, help="arm modules in series (action of 6N - 1 components)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
@@ -114,25 +122,37 @@ def main(argv: list[str] | None = None) -> int:
     print()
     if args.modules != 1:
         print(f"arm: {args.modules} modules")
-    print(f"{'scenario':18s} {'repeat. mean':>12s} {'median':>8s} {'general. mean':>13s} {'median':>8s} "
-          f"{'trials':>8s} {'err@35k':>8s} {'wall s':>7s} {'cpu s':>7s} {'us/trial':>8s}")
-    print(f"{'paper (simulation)':18s} {PAPER['repeatability']:12.4f} {'':>8s} {PAPER['generalization']:13.4f} "
-          f"{'':>8s} {'n/a':>8s} {'':>8s} {'':>7s} {'':>7s} {'':>8s}  ({PAPER['samples']} presentations)")
+    print(
+        f"{'scenario':18s} {'repeat. mean':>12s} {'median':>8s} {'general. mean':>13s} {'median':>8s} "
+        f"{'trials':>8s} {'err@35k':>8s} {'wall s':>7s} {'cpu s':>7s} {'us/trial':>8s}"
+    )
+    print(
+        f"{'paper (simulation)':18s} {PAPER['repeatability']:12.4f} {'':>8s} {PAPER['generalization']:13.4f} "
+        f"{'':>8s} {'n/a':>8s} {'':>8s} {'':>7s} {'':>7s} {'':>8s}  ({PAPER['samples']} presentations)"
+    )
     for name, m in rows.items():
         r, g, c = m["repeatability"], m["generalization"], m["learning_curve"]
         # Policy error on the probe targets after 35 000 training trials (a fixed scale; the paper's
         # 35 000 are presentations, see PAPER).
-        at35k = next((e for s, e in zip(c["samples"], c["error"]) if s >= PAPER["samples"]),
-                     c["error"][-1] if c["error"] else float("nan"))
-        print(f"{name:18s} {r['mean']:12.4f} {r['median']:8.4f} {g['mean']:13.4f} {g['median']:8.4f} "
-              f"{m['samples']:8d} {at35k:8.4f} {m['wall_time_s']:7.1f} {m['cpu_time_s']:7.1f} "
-              f"{m['trial_cpu_us']:8.1f}  (+{m['workspace_trials']} workspace = {arm_trials(m)} arm trials)")
+        at35k = next(
+            (e for s, e in zip(c["samples"], c["error"]) if s >= PAPER["samples"]),
+            c["error"][-1] if c["error"] else float("nan"),
+        )
+        print(
+            f"{name:18s} {r['mean']:12.4f} {r['median']:8.4f} {g['mean']:13.4f} {g['median']:8.4f} "
+            f"{m['samples']:8d} {at35k:8.4f} {m['wall_time_s']:7.1f} {m['cpu_time_s']:7.1f} "
+            f"{m['trial_cpu_us']:8.1f}  (+{m['workspace_trials']} workspace = {arm_trials(m)} arm trials)"
+        )
         if m["config"].get("init_policy"):
-            print(f"{'':18s} (before fine-tuning, on this plant: probe error {c['error'][0]:.4f}; "
-                  f"{m['workspace_trials']} workspace trials)")
-    print(f"\nreproduce: python benchmarks/bench_learning.py --seed {args.seed}"
-          + (f" --modules {args.modules}" if args.modules != 1 else "")
-          + "".join(f" --scenario {n}" for n in names if args.scenario))
+            print(
+                f"{'':18s} (before fine-tuning, on this plant: probe error {c['error'][0]:.4f}; "
+                f"{m['workspace_trials']} workspace trials)"
+            )
+    print(
+        f"\nreproduce: python benchmarks/bench_learning.py --seed {args.seed}"
+        + (f" --modules {args.modules}" if args.modules != 1 else "")
+        + "".join(f" --scenario {n}" for n in names if args.scenario)
+    )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2, sort_keys=True))
     return 0

@@ -63,8 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--targets", type=int, help="held-out targets (default 40, --quick 20)")
     p.add_argument("--budget", type=int, default=50, help="learn iterations per target")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--train", action="store_true",
-                   help="policy: the paper's CACLA + hindsight protocol instead of the workspace fit")
+    p.add_argument(
+        "--train",
+        action="store_true",
+        help="policy: the paper's CACLA + hindsight protocol instead of the workspace fit",
+    )
     p.add_argument("--json", type=Path, help="also write the figures here")
     args = p.parse_args(argv)
     n_targets = args.targets or (20 if args.quick else 40)
@@ -80,26 +83,47 @@ def main(argv: list[str] | None = None) -> int:
         trials, best = [], []
         t0 = time.process_time()
         for i, target in enumerate(targets):
-            s = learn_target(copy.deepcopy(policy), arm, target, np.random.default_rng(args.seed + i), args.budget,
-                             settings, TOLERANCE)
+            s = learn_target(
+                copy.deepcopy(policy),
+                arm,
+                target,
+                np.random.default_rng(args.seed + i),
+                args.budget,
+                settings,
+                TOLERANCE,
+            )
             out = s.outcome()
             trials.append(out.best_iteration if out.error < TOLERANCE else args.budget + 1)
             best.append(out.error)
         t = np.array(trials)
-        rows[refine] = {"median_trials": float(np.median(t)), "max_trials": int(t.max()),
-                        "reached": int(np.sum(t <= args.budget)), "within_8": int(np.sum(t <= 8)),
-                        "total_trials": int(t.clip(max=args.budget).sum()), "mean_best_error": float(np.mean(best)),
-                        "trials": t.tolist(), "cpu_s": time.process_time() - t0}
-    print(f"mismatched arm L0={MISMATCHED.rest_length} d={MISMATCHED.actuator_radius} b={MISMATCHED.bias}; "
-          f"{len(targets)} held-out targets; zero-shot error mean {zero_shot.mean():.4f} median "
-          f"{np.median(zero_shot):.4f}; tolerance {TOLERANCE}, budget {args.budget}")
+        rows[refine] = {
+            "median_trials": float(np.median(t)),
+            "max_trials": int(t.max()),
+            "reached": int(np.sum(t <= args.budget)),
+            "within_8": int(np.sum(t <= 8)),
+            "total_trials": int(t.clip(max=args.budget).sum()),
+            "mean_best_error": float(np.mean(best)),
+            "trials": t.tolist(),
+            "cpu_s": time.process_time() - t0,
+        }
+    print(
+        f"mismatched arm L0={MISMATCHED.rest_length} d={MISMATCHED.actuator_radius} b={MISMATCHED.bias}; "
+        f"{len(targets)} held-out targets; zero-shot error mean {zero_shot.mean():.4f} median "
+        f"{np.median(zero_shot):.4f}; tolerance {TOLERANCE}, budget {args.budget}"
+    )
     print(f"{'refine':8s} {'median':>7s} {'max':>5s} {'reached':>8s} {'<= 8':>5s} {'trials':>7s} {'cpu s':>6s}")
     for refine, r in rows.items():
-        print(f"{refine:8s} {r['median_trials']:7.1f} {r['max_trials']:5d} {r['reached']:5d}/{len(targets):<2d} "
-              f"{r['within_8']:5d} {r['total_trials']:7d} {r['cpu_s']:6.1f}")
+        print(
+            f"{refine:8s} {r['median_trials']:7.1f} {r['max_trials']:5d} {r['reached']:5d}/{len(targets):<2d} "
+            f"{r['within_8']:5d} {r['total_trials']:7d} {r['cpu_s']:6.1f}"
+        )
     print("(a target that never reaches the tolerance counts as budget + 1; trials: all spent, capped at the budget)")
-    print("reproduce: python benchmarks/bench_refine.py" + (" --quick" if args.quick else "")
-          + (" --train" if args.train else "") + f" --seed {args.seed}")
+    print(
+        "reproduce: python benchmarks/bench_refine.py"
+        + (" --quick" if args.quick else "")
+        + (" --train" if args.train else "")
+        + f" --seed {args.seed}"
+    )
     if args.json:
         args.json.write_text(json.dumps({"zero_shot_mean": float(zero_shot.mean()), **rows}, indent=2))
     return 0

@@ -65,8 +65,9 @@ class Attacker:
         self.node = node
         # The server's queue depth on the client side too: each client's reader gets every
         # response of the burst, and at the default depth of 10 a loaded machine loses some.
-        self.burst = [node.create_client(SetTarget, "learner/set_target", qos_profile=SERVICE_QOS)
-                      for _ in range(BURST)]
+        self.burst = [
+            node.create_client(SetTarget, "learner/set_target", qos_profile=SERVICE_QOS) for _ in range(BURST)
+        ]
         self.params = node.create_client(SetParameters, "learner_node/set_parameters")
         self.reload = node.create_client(Trigger, "learner/reload_policy")
 
@@ -101,8 +102,17 @@ def request(target: np.ndarray, **fields: Any) -> Any:
     from softarm_interfaces.srv import SetTarget
 
     ax, ay, az, pyx, pzx = (float(v) for v in target)
-    base = dict(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx, mode="",
-                max_iterations=0, tolerance=0.0, wait=True)
+    base = dict(
+        amplitude_x=ax,
+        amplitude_y=ay,
+        amplitude_z=az,
+        phase_yx=pyx,
+        phase_zx=pzx,
+        mode="",
+        max_iterations=0,
+        tolerance=0.0,
+        wait=True,
+    )
     base.update(fields)
     return SetTarget.Request(**base)
 
@@ -142,8 +152,9 @@ def set_string(attacker: Attacker, name: str, value: str) -> Any:
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
-        type=ParameterType.PARAMETER_STRING, string_value=value))])
+    req = SetParameters.Request(
+        parameters=[Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))]
+    )
     return attacker.params.call_async(req)
 
 
@@ -153,8 +164,9 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
     pdir = work / "policies"
     pdir.mkdir()
     shutil.copy(policy, pdir / "policy.npz")
-    config = RigConfig(time_scale=args.time_scale, policy_file=pdir / "policy.npz", save_file=pdir / "saved.npz",
-                       seed=args.seed)
+    config = RigConfig(
+        time_scale=args.time_scale, policy_file=pdir / "policy.npz", save_file=pdir / "saved.npz", seed=args.seed
+    )
     rig = Rig(config, work / "logs", env)
     attacker = Attacker()
     graph = None
@@ -183,13 +195,21 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
 
         # 2. bad SetTarget inputs (one at a time: each must be answered)
         t = targets[1]
-        bad = [("NaN amplitude", {"amplitude_x": math.nan}), ("inf phase", {"phase_zx": math.inf}),
-               ("-inf amplitude", {"amplitude_y": -math.inf}), ("negative amplitude", {"amplitude_y": -0.002}),
-               ("absurd amplitude", {"amplitude_z": 5.0}), ("outside the policy", {"amplitude_x": 0.5}),
-               ("phase 1e17", {"phase_zx": 1e17}), ("phase 1e300", {"phase_yx": 1e300}),
-               ("phase -100", {"phase_zx": -100.0}), ("unknown mode", {"mode": "dance"}),
-               ("100 kB mode", {"mode": "x" * 100_000}), ("negative tolerance", {"tolerance": -0.1}),
-               ("NaN tolerance", {"tolerance": math.nan})]
+        bad = [
+            ("NaN amplitude", {"amplitude_x": math.nan}),
+            ("inf phase", {"phase_zx": math.inf}),
+            ("-inf amplitude", {"amplitude_y": -math.inf}),
+            ("negative amplitude", {"amplitude_y": -0.002}),
+            ("absurd amplitude", {"amplitude_z": 5.0}),
+            ("outside the policy", {"amplitude_x": 0.5}),
+            ("phase 1e17", {"phase_zx": 1e17}),
+            ("phase 1e300", {"phase_yx": 1e300}),
+            ("phase -100", {"phase_zx": -100.0}),
+            ("unknown mode", {"mode": "dance"}),
+            ("100 kB mode", {"mode": "x" * 100_000}),
+            ("negative tolerance", {"tolerance": -0.1}),
+            ("NaN tolerance", {"tolerance": math.nan}),
+        ]
         inputs = Tally()
         for what, fields in bad:
             f = attacker.burst[0].call_async(request(t, **fields))
@@ -242,9 +262,15 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
             elif not f.result().success:
                 failed += 1
         rss1 = rss_kib(learner.pid)
-        out["soak"] = {"wall_s": args.soak_s, "requests": n, "failed": failed, "lost": lost,
-                       "rss_start_mib": rss0 / 1024, "rss_end_mib": rss1 / 1024,
-                       "rss_growth_mib": (rss1 - rss0) / 1024}
+        out["soak"] = {
+            "wall_s": args.soak_s,
+            "requests": n,
+            "failed": failed,
+            "lost": lost,
+            "rss_start_mib": rss0 / 1024,
+            "rss_end_mib": rss1 / 1024,
+            "rss_growth_mib": (rss1 - rss0) / 1024,
+        }
         rig.check()
         out["crashes"] = 0
     except RigError as exc:
@@ -260,10 +286,15 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--policy", type=Path, default=DEFAULT_POLICY,
-                    help="trained policy (workspace.npz beside it); trained with softarm-experiment --quick if missing")
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    ap.add_argument(
+        "--policy",
+        type=Path,
+        default=DEFAULT_POLICY,
+        help="trained policy (workspace.npz beside it); trained with softarm-experiment --quick if missing",
+    )
     ap.add_argument("--soak-s", type=float, default=60.0, help="soak duration, wall s")
     ap.add_argument("--time-scale", type=float, default=10.0, help="sim s per wall s")
     ap.add_argument("--seed", type=int, default=0)
@@ -274,14 +305,18 @@ def main(argv: list[str] | None = None) -> int:
     policy = trained_policy(args.policy, args.seed, env)
     with tempfile.TemporaryDirectory(prefix="bench_reliability_") as tmp:
         out = run(args, env, policy, Path(tmp))
-    print(f"\nlearner_node under attack on the simulated rig ({os.cpu_count()} cores, load "
-          f"{os.getloadavg()[0]:.1f}, time scale {args.time_scale:g}):")
+    print(
+        f"\nlearner_node under attack on the simulated rig ({os.cpu_count()} cores, load "
+        f"{os.getloadavg()[0]:.1f}, time scale {args.time_scale:g}):"
+    )
     for key in ("burst", "bad_inputs", "bad_policies", "paths_outside_policy_dir", "soak"):
         if key in out:
             print(f"  {key:26s} {json.dumps(out[key])}")
     print(f"  crashes {out['crashes']} {out.get('dead', [])}" + (f"; error: {out['error']}" if "error" in out else ""))
-    lost = sum(out.get(k, {}).get("lost", 0) for k in ("burst", "bad_inputs", "bad_policies",
-                                                         "paths_outside_policy_dir", "soak"))
+    lost = sum(
+        out.get(k, {}).get("lost", 0)
+        for k in ("burst", "bad_inputs", "bad_policies", "paths_outside_policy_dir", "soak")
+    )
     print(f"  lost requests {lost}")
     rerun = ["python", "benchmarks/bench_reliability.py", *(shlex.quote(a) for a in (argv or sys.argv[1:]))]
     print(f"\nrerun: {' '.join(rerun)}")

@@ -73,8 +73,9 @@ TOLERANCE = 0.03
 PLANTS = ("nominal", "mismatched", "realistic", "twin")
 METHODS = ("cacla", "broyden", "identify")
 DEFAULT_POLICY = Path("runs/transfer/policy.npz")
-MISMATCHED = SimModel(ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
-                      ArmCalibration((1.0, 0.9, 1.0), (0.0, 0.0, 0.0)))
+MISMATCHED = SimModel(
+    ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)), ArmCalibration((1.0, 0.9, 1.0), (0.0, 0.0, 0.0))
+)
 COMMAND_DELAY_S = 0.1  # sim_node's default command_delay_s: the arm follows the stamps this late
 # learner_node's learn-mode defaults (its PARAMS): rate 0.2, h 0.1, hindsight on.
 NODE_SETTINGS = LearnSettings(rate=0.2, exploration=Exploration(0.1, 0.2, 22.0), hindsight=True)
@@ -85,8 +86,13 @@ def sim_overrides(plant: str) -> tuple[str, dict[str, Any]]:
     if plant == "mismatched":
         g = MISMATCHED.layout.modules[0]
         c = MISMATCHED.calibration
-        return "kinematic", {"module_rest_length": [g.rest_length], "module_actuator_radius": [g.actuator_radius],
-                             "module_bias": [g.bias], "tendon_gains": list(c.gains), "tendon_offsets": list(c.offsets)}
+        return "kinematic", {
+            "module_rest_length": [g.rest_length],
+            "module_actuator_radius": [g.actuator_radius],
+            "module_bias": [g.bias],
+            "tendon_gains": list(c.gains),
+            "tendon_offsets": list(c.offsets),
+        }
     return {"nominal": "kinematic", "realistic": "realistic", "twin": "twin"}[plant], {}
 
 
@@ -121,7 +127,7 @@ def held_out_targets(plant: str, policy: Policy, workspace: Path, n: int, seed: 
     chosen: list[np.ndarray] = []
     obj = core_plant(plant, np.random.default_rng(seed + 1))
     for start in range(0, len(order), 2 * n):
-        feats = measure(obj, actions[order[start:start + 2 * n]])
+        feats = measure(obj, actions[order[start : start + 2 * n]])
         ok = np.isfinite(feats).all(1)
         ok[ok] = policy.knows(feats[ok], 0.0)
         chosen.extend(feats[ok])
@@ -134,8 +140,10 @@ def held_out_targets(plant: str, policy: Policy, workspace: Path, n: int, seed: 
 
 # ------------------------------------------------------------------------------ identification
 
-def identify_plant(plant: str, duration_s: float, seed: int, work: Path, retrain_args: dict[str, Any]
-                   ) -> dict[str, Any]:
+
+def identify_plant(
+    plant: str, duration_s: float, seed: int, work: Path, retrain_args: dict[str, Any]
+) -> dict[str, Any]:
     """Excite the plant's streaming arm, identify, write the overlay, retrain on it."""
     from softarm_experiment.experiment import ExperimentConfig, run_experiment
     from softarm_sim.arm import SimulatedArm
@@ -166,10 +174,14 @@ def identify_plant(plant: str, duration_s: float, seed: int, work: Path, retrain
         return {"error": str(exc), "excitation_s": duration_s}
     overlay = write_overlay(result, work / f"identified_{plant}.yaml")
     p = result.parameters
-    out: dict[str, Any] = {"excitation_s": duration_s, "overlay": str(overlay),
-                           "identify_cpu_s": time.process_time() - cpu0,
-                           "rest_arc": float(p.rest_arc[0]), "radius": float(p.radius[0]),
-                           "gains": [float(g) for g in p.gains]}
+    out: dict[str, Any] = {
+        "excitation_s": duration_s,
+        "overlay": str(overlay),
+        "identify_cpu_s": time.process_time() - cpu0,
+        "rest_arc": float(p.rest_arc[0]),
+        "radius": float(p.radius[0]),
+        "gains": [float(g) for g in p.gains],
+    }
     cpu0 = time.process_time()
     config = ExperimentConfig(seed=seed, sim_params=str(overlay), **retrain_args)
     policy = run_experiment(config).policy
@@ -181,6 +193,7 @@ def identify_plant(plant: str, duration_s: float, seed: int, work: Path, retrain
 
 
 # ------------------------------------------------------------------------------ learn sessions
+
 
 @dataclass
 class TargetRun:
@@ -194,16 +207,21 @@ class TargetRun:
         return budget + 1
 
 
-def core_sessions(plant: str, policy_path: Path, refine: str, targets: np.ndarray, budget: int,
-                  seed: int) -> list[TargetRun]:
+def core_sessions(
+    plant: str, policy_path: Path, refine: str, targets: np.ndarray, budget: int, seed: int
+) -> list[TargetRun]:
     base = Policy.load(policy_path)
     settings = replace(NODE_SETTINGS, refine=refine)
     obj = core_plant(plant, np.random.default_rng(seed + 3))
     runs = []
     for i, target in enumerate(targets):
         run = TargetRun()
-        session = TargetSession(TargetRequest(np.asarray(target, float), "learn", budget, TOLERANCE, False),
-                                copy.deepcopy(base), settings, np.random.default_rng(seed + 100 + i))
+        session = TargetSession(
+            TargetRequest(np.asarray(target, float), "learn", budget, TOLERANCE, False),
+            copy.deepcopy(base),
+            settings,
+            np.random.default_rng(seed + 100 + i),
+        )
         run_session(session, obj, after_record=lambda _s, it, r=run: r.errors.append(float(it.error)))
         runs.append(run)
     return runs
@@ -272,15 +290,31 @@ def reload_policy(rig: Any, probe: ActionProbe, timeout: float, tries: int = 3) 
         raise RigError(f"reload_policy failed: {f.result().message}")
 
 
-def graph_sessions(plant: str, policy_path: Path, refine: str, targets: np.ndarray, budget: int, seed: int,
-                   time_scale: float, timeout: float, work: Path, env: dict[str, str]) -> tuple[list[TargetRun], dict]:
+def graph_sessions(
+    plant: str,
+    policy_path: Path,
+    refine: str,
+    targets: np.ndarray,
+    budget: int,
+    seed: int,
+    time_scale: float,
+    timeout: float,
+    work: Path,
+    env: dict[str, str],
+) -> tuple[list[TargetRun], dict]:
     from softarm_bringup.bringup import Rig, RigConfig, RigError
     from softarm_bringup.demo import GraphClient
 
     fidelity, sim = sim_overrides(plant)
     logs = work / f"logs_{plant}_{refine}_{policy_path.parent.name}"
-    config = RigConfig(time_scale=time_scale, policy_file=policy_path, save_file=work / f"saved_{plant}_{refine}.npz",
-                       fidelity=fidelity, seed=seed, overrides={"sim_node": sim, "learner_node": {"refine": refine}})
+    config = RigConfig(
+        time_scale=time_scale,
+        policy_file=policy_path,
+        save_file=work / f"saved_{plant}_{refine}.npz",
+        fidelity=fidelity,
+        seed=seed,
+        overrides={"sim_node": sim, "learner_node": {"refine": refine}},
+    )
     rig = Rig(config, logs, env)
     probe = ActionProbe()
     graph = None
@@ -297,8 +331,16 @@ def graph_sessions(plant: str, policy_path: Path, refine: str, targets: np.ndarr
                 reload_policy(rig, probe, timeout)
             run = TargetRun()
             ax, ay, az, pyx, pzx = (float(v) for v in target)
-            goal = probe.goal_type(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx,
-                                   mode="learn", max_iterations=budget, tolerance=TOLERANCE)
+            goal = probe.goal_type(
+                amplitude_x=ax,
+                amplitude_y=ay,
+                amplitude_z=az,
+                phase_yx=pyx,
+                phase_zx=pzx,
+                mode="learn",
+                max_iterations=budget,
+                tolerance=TOLERANCE,
+            )
             t0 = graph.now()
             watch = GoalWatch(budget)
             watch.sent = probe.action.send_goal_async(goal, feedback_callback=watch.on_feedback)
@@ -307,8 +349,9 @@ def graph_sessions(plant: str, policy_path: Path, refine: str, targets: np.ndarr
                 run.failed = "goal rejected"
                 runs.append(run)
                 continue
-            rig.wait(lambda w=watch: w.ended() or w.result() is not None, timeout * (1 + budget / 4),
-                     f"target {i}'s end")
+            rig.wait(
+                lambda w=watch: w.ended() or w.result() is not None, timeout * (1 + budget / 4), f"target {i}'s end"
+            )
             info["sim_s"] += graph.now() - t0  # sim time of the session's iterations
             with contextlib.suppress(RigError):  # best effort: the node applies the best action, then answers
                 rig.wait(lambda w=watch: w.result() is not None, 10.0, "the result")
@@ -336,16 +379,26 @@ def graph_sessions(plant: str, policy_path: Path, refine: str, targets: np.ndarr
 
 # ------------------------------------------------------------------------------ report
 
+
 def summarise(runs: list[TargetRun], budget: int, extra_trials: int) -> dict[str, Any]:
     t = np.array([r.trials_to(budget) for r in runs])
     zero = np.array([r.errors[0] if r.errors else np.nan for r in runs])
     spent = int(sum(min(len(r.errors), budget) for r in runs))
-    return {"targets": len(runs), "zero_shot_mean": float(np.nanmean(zero)),
-            "zero_shot_median": float(np.nanmedian(zero)),
-            "median_trials": float(np.median(t)), "max_trials": int(t.max()), "reached": int(np.sum(t <= budget)),
-            "within_8": int(np.sum(t <= 8)), "not_reached": int(np.sum(t > budget)),
-            "learn_trials": spent, "identify_trials": extra_trials, "total_arm_trials": spent + extra_trials,
-            "trials": t.tolist(), "failed": [r.failed for r in runs if r.failed]}
+    return {
+        "targets": len(runs),
+        "zero_shot_mean": float(np.nanmean(zero)),
+        "zero_shot_median": float(np.nanmedian(zero)),
+        "median_trials": float(np.median(t)),
+        "max_trials": int(t.max()),
+        "reached": int(np.sum(t <= budget)),
+        "within_8": int(np.sum(t <= 8)),
+        "not_reached": int(np.sum(t > budget)),
+        "learn_trials": spent,
+        "identify_trials": extra_trials,
+        "total_arm_trials": spent + extra_trials,
+        "trials": t.tolist(),
+        "failed": [r.failed for r in runs if r.failed],
+    }
 
 
 def plot(rows: dict[str, dict[str, dict]], budget: int, path: Path) -> None:
@@ -384,14 +437,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", type=int, help="learn iterations per target (default 20, --quick 12)")
     ap.add_argument("--plants", default=",".join(PLANTS), help=f"comma-separated subset of {','.join(PLANTS)}")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
-    ap.add_argument("--policy", type=Path, default=DEFAULT_POLICY,
-                    help="the nominal policy (workspace.npz beside it); trained with softarm-experiment --quick "
-                         "if missing")
-    ap.add_argument("--train-args", default="--quick",
-                    help="softarm-experiment options for a missing --policy (the nominal kinematic arm)")
+    ap.add_argument(
+        "--policy",
+        type=Path,
+        default=DEFAULT_POLICY,
+        help="the nominal policy (workspace.npz beside it); trained with softarm-experiment --quick if missing",
+    )
+    ap.add_argument(
+        "--train-args",
+        default="--quick",
+        help="softarm-experiment options for a missing --policy (the nominal kinematic arm)",
+    )
     ap.add_argument("--excitation-s", type=float, default=40.0, help="identification excitation, s (<= 60)")
-    ap.add_argument("--seconds-per-trial", type=float, default=2.5,
-                    help="arm seconds one learn trial takes: converts the excitation into trials")
+    ap.add_argument(
+        "--seconds-per-trial",
+        type=float,
+        default=2.5,
+        help="arm seconds one learn trial takes: converts the excitation into trials",
+    )
     ap.add_argument("--time-scale", type=float, default=10.0, help="graph: sim s per wall s (PCC plants)")
     ap.add_argument("--twin-time-scale", type=float, default=4.0, help="graph: sim s per wall s on the twin")
     ap.add_argument("--timeout", type=float, default=90.0, help="graph: wall s for start-up and per answer")
@@ -441,8 +504,9 @@ def main(argv: list[str] | None = None) -> int:
                     runs, info = core_sessions(plant, path, refine, targets, budget, args.seed), {}
                 else:
                     scale = args.twin_time_scale if plant == "twin" else args.time_scale
-                    runs, info = graph_sessions(plant, path, refine, targets, budget, args.seed, scale, args.timeout,
-                                                work, env)
+                    runs, info = graph_sessions(
+                        plant, path, refine, targets, budget, args.seed, scale, args.timeout, work, env
+                    )
                 row = summarise(runs, budget, extra) if runs else {"targets": 0}
                 if info.get("iterations"):
                     info["sim_s_per_iteration"] = info["sim_s"] / info["iterations"]
@@ -451,13 +515,21 @@ def main(argv: list[str] | None = None) -> int:
                 row |= {"cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0}
                 rows[plant][method] = row
                 if "median_trials" in row:
-                    print(f"   zero-shot {row['zero_shot_mean']:.4f}, median {row['median_trials']:g}, max "
-                          f"{row['max_trials']}, not reached {row['not_reached']}", file=sys.stderr, flush=True)
+                    print(
+                        f"   zero-shot {row['zero_shot_mean']:.4f}, median {row['median_trials']:g}, max "
+                        f"{row['max_trials']}, not reached {row['not_reached']}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
     mode = "core (in-process plants)" if args.core else "graph (sim_node + cpg_node + estimator_node + learner_node)"
-    print(f"\ntransfer of a nominal policy ({policy_path}); {mode}; {n} held-out targets per plant; "
-          f"tolerance {TOLERANCE}, budget {budget}; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
-    head = (f"{'plant':11s} {'method':9s} {'zero-shot':>9s} {'median':>7s} {'max':>4s} {'<=8':>6s} "
-            f"{'not reached':>11s} {'arm trials':>10s} {'cpu s':>6s}")
+    print(
+        f"\ntransfer of a nominal policy ({policy_path}); {mode}; {n} held-out targets per plant; "
+        f"tolerance {TOLERANCE}, budget {budget}; {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+    )
+    head = (
+        f"{'plant':11s} {'method':9s} {'zero-shot':>9s} {'median':>7s} {'max':>4s} {'<=8':>6s} "
+        f"{'not reached':>11s} {'arm trials':>10s} {'cpu s':>6s}"
+    )
     print(head)
     for plant, by in rows.items():
         for method, r in by.items():
@@ -466,19 +538,32 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{plant:11s} {method:9s} failed: {why[:120]}")
                 continue
             mx = f"{r['max_trials']}" if r["not_reached"] == 0 else f">{budget}"
-            print(f"{plant:11s} {method:9s} {r['zero_shot_mean']:9.4f} {r['median_trials']:7.1f} {mx:>4s} "
-                  f"{r['within_8']:3d}/{r['targets']:<2d} {r['not_reached']:11d} {r['total_arm_trials']:10d} "
-                  f"{r['cpu_s']:6.1f}")
-    print(f"(zero-shot: mean error of iteration 1, the policy's mean; median/max: trials to < {TOLERANCE}, not reached "
-          f"= budget + 1; arm trials: learn iterations + identify's {args.excitation_s:g} s excitation / "
-          f"{args.seconds_per_trial:g} s per trial; cpu s: this process only)")
+            print(
+                f"{plant:11s} {method:9s} {r['zero_shot_mean']:9.4f} {r['median_trials']:7.1f} {mx:>4s} "
+                f"{r['within_8']:3d}/{r['targets']:<2d} {r['not_reached']:11d} {r['total_arm_trials']:10d} "
+                f"{r['cpu_s']:6.1f}"
+            )
+    print(
+        f"(zero-shot: mean error of iteration 1, the policy's mean; median/max: trials to < {TOLERANCE}, not reached "
+        f"= budget + 1; arm trials: learn iterations + identify's {args.excitation_s:g} s excitation / "
+        f"{args.seconds_per_trial:g} s per trial; cpu s: this process only)"
+    )
     given = argv if argv is not None else sys.argv[1:]
     rerun = ["python", "benchmarks/bench_transfer.py", *(shlex.quote(a) for a in given)]
     print("rerun: " + " ".join(rerun))
-    out = {"mode": "core" if args.core else "graph", "policy": str(policy_path), "tolerance": TOLERANCE,
-           "budget": budget, "targets": n, "seconds_per_trial": args.seconds_per_trial,
-           "excitation_s": args.excitation_s,
-           "load": os.getloadavg()[0], "cpu_s": time.process_time() - cpu_start, "argv": rerun, "plants": rows}
+    out = {
+        "mode": "core" if args.core else "graph",
+        "policy": str(policy_path),
+        "tolerance": TOLERANCE,
+        "budget": budget,
+        "targets": n,
+        "seconds_per_trial": args.seconds_per_trial,
+        "excitation_s": args.excitation_s,
+        "load": os.getloadavg()[0],
+        "cpu_s": time.process_time() - cpu_start,
+        "argv": rerun,
+        "plants": rows,
+    }
     (args.out / "transfer.json").write_text(json.dumps(out, indent=2))
     plot(rows, budget, args.out / "transfer.png")
     print(f"wrote {args.out / 'transfer.json'} and {args.out / 'transfer.png'}")

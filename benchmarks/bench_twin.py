@@ -47,8 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     layout = ArmLayout.uniform(args.modules)
     params = load_params(args.params)
     rng = np.random.default_rng(args.seed)
-    print(f"twin: {layout.describe()}, {params.segments} segments/module, dt {params.timestep_s * 1e3:g} ms, "
-          f"{params.mounting} at {params.gravity_m_s2:g} m/s^2")
+    print(
+        f"twin: {layout.describe()}, {params.segments} segments/module, dt {params.timestep_s * 1e3:g} ms, "
+        f"{params.mounting} at {params.gravity_m_s2:g} m/s^2"
+    )
 
     # 1. quasi-static bend
     twin = Twin(layout, params)
@@ -57,8 +59,10 @@ def main(argv: list[str] | None = None) -> int:
         xs = np.tile(np.array(x, dtype=float), layout.n_modules)
         p_twin, p_pcc = twin.quasi_static_tip(xs), np.asarray(tip_position(xs, layout))
         lat_t, lat_p = np.hypot(*p_twin[:2]), np.hypot(*p_pcc[:2])
-        print(f"  x = {np.round(xs * 1e3, 1)} mm: twin {np.round(p_twin * 1e3, 2)}  pcc {np.round(p_pcc * 1e3, 2)}"
-              f"  |gap| {np.linalg.norm(p_twin - p_pcc) * 1e3:.2f} mm, lateral ratio {lat_t / lat_p:.3f}")
+        print(
+            f"  x = {np.round(xs * 1e3, 1)} mm: twin {np.round(p_twin * 1e3, 2)}  pcc {np.round(p_pcc * 1e3, 2)}"
+            f"  |gap| {np.linalg.norm(p_twin - p_pcc) * 1e3:.2f} mm, lateral ratio {lat_t / lat_p:.3f}"
+        )
 
     # 2. steady 1 Hz response
     cpg = CPGConfig()
@@ -77,11 +81,15 @@ def main(argv: list[str] | None = None) -> int:
         sim_s += plant.time - t0
         e = float(error(f_pcc, f_twin, ranges))
         errors.append(e)
-        print(f"  |R| {e:.4f}  A twin {np.round(f_twin[:3] * 1e3, 2)} pcc {np.round(f_pcc[:3] * 1e3, 2)} mm, "
-              f"phases twin {np.round(np.degrees(f_twin[3:]), 1)} pcc {np.round(np.degrees(f_pcc[3:]), 1)} deg")
+        print(
+            f"  |R| {e:.4f}  A twin {np.round(f_twin[:3] * 1e3, 2)} pcc {np.round(f_pcc[:3] * 1e3, 2)} mm, "
+            f"phases twin {np.round(np.degrees(f_twin[3:]), 1)} pcc {np.round(np.degrees(f_pcc[3:]), 1)} deg"
+        )
     err = np.array(errors)
-    print(f"feature error |R| twin vs PCC: mean {np.nanmean(err):.4f}, max {np.nanmax(err):.4f} "
-          f"({np.sum(~np.isfinite(err))} unsettled)")
+    print(
+        f"feature error |R| twin vs PCC: mean {np.nanmean(err):.4f}, max {np.nanmax(err):.4f} "
+        f"({np.sum(~np.isfinite(err))} unsettled)"
+    )
 
     # 3. speed
     twin.reset()
@@ -89,9 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(1000):  # 10 s: batches of 10 steps, as the 100 Hz control loop does
         twin.step(round(0.01 / twin.dt))
     phys = time.process_time() - c0
-    print(f"\nspeed (one core): physics alone {10.0 / phys:.1f}x real time ({phys / 10.0 * 1e3:.1f} ms CPU per "
-          f"simulated s); whole trials (CPG + twin + lock-in) {sim_s / cpu_s:.1f}x real time, "
-          f"{cpu_s / args.actions:.2f} s CPU per trial ({sim_s / args.actions:.1f} simulated s)")
+    print(
+        f"\nspeed (one core): physics alone {10.0 / phys:.1f}x real time ({phys / 10.0 * 1e3:.1f} ms CPU per "
+        f"simulated s); whole trials (CPG + twin + lock-in) {sim_s / cpu_s:.1f}x real time, "
+        f"{cpu_s / args.actions:.2f} s CPU per trial ({sim_s / args.actions:.1f} simulated s)"
+    )
     return 0
 
 

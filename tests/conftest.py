@@ -109,9 +109,7 @@ def rclpy_node() -> Iterator[Node]:
     import rclpy
 
     if rclpy.ok():
-        pytest.fail(
-            "rclpy is already initialised: a previous test did not shut it down"
-        )
+        pytest.fail("rclpy is already initialised: a previous test did not shut it down")
     rclpy.init()
     node = rclpy.create_node(f"softarm_test_{uuid.uuid4().hex[:8]}")
     try:

@@ -34,8 +34,6 @@ def ros_env() -> dict[str, str]:
     return env
 
 
-
-
 def _ros_arg(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -49,9 +47,7 @@ def _ros_arg(value: object) -> str:
 class NodeProcess:
     """A driver node in its own process, started from its module like the entry point does."""
 
-    def __init__(
-        self, module: str, params: dict[str, object], ros_args: tuple[str, ...] = ()
-    ) -> None:
+    def __init__(self, module: str, params: dict[str, object], ros_args: tuple[str, ...] = ()) -> None:
         # Kept open for the process's lifetime; close() removes it.
         self._log = tempfile.NamedTemporaryFile(  # noqa: SIM115
             prefix=f"{module}-", suffix=".log", delete=False
@@ -60,9 +56,7 @@ class NodeProcess:
         for k, v in params.items():
             cmd += ["-p", f"{k}:={_ros_arg(v)}"]
         cmd += list(ros_args)
-        self.proc = subprocess.Popen(
-            cmd, env=ros_env(), stdout=self._log, stderr=subprocess.STDOUT
-        )
+        self.proc = subprocess.Popen(cmd, env=ros_env(), stdout=self._log, stderr=subprocess.STDOUT)
 
     def output(self) -> str:
         return Path(self._log.name).read_text(errors="replace")
@@ -145,9 +139,7 @@ class RosProbe:
         self.node.create_subscription(msg_type, topic, rec, 100)
         return rec
 
-    def call(
-        self, srv_type: type, name: str, request: Any, timeout: float = 5.0
-    ) -> Any:
+    def call(self, srv_type: type, name: str, request: Any, timeout: float = 5.0) -> Any:
         client = self.node.create_client(srv_type, name)
         try:
             if not client.wait_for_service(timeout_sec=timeout):

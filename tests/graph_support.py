@@ -60,52 +60,122 @@ def config(install: Path, package: str, name: str) -> Path:
 
 
 def _wait_line(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], text: str) -> None:
-    helpers.wait_for(lambda: text in procs.output(proc) or proc.poll() is not None, STARTUP,
-                     message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc))
+    helpers.wait_for(
+        lambda: text in procs.output(proc) or proc.poll() is not None,
+        STARTUP,
+        message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc),
+    )
     assert proc.poll() is None, procs.output(proc)
 
 
-def start_backend(kind: str, procs: helpers.ProcessManager, install: Path, env: dict[str, str],
-                  tmp: Path, modules: int = 1) -> list[subprocess.Popen[bytes]]:
+def start_backend(
+    kind: str, procs: helpers.ProcessManager, install: Path, env: dict[str, str], tmp: Path, modules: int = 1
+) -> list[subprocess.Popen[bytes]]:
     """What owns tracker/pose and joint_states and consumes cpg/command, for an arm of ``modules``
     modules (3N tendons, motors)."""
     if kind in ("sim", "twin"):
         fidelity = "twin" if kind == "twin" else "kinematic"
-        return [procs.start([str(executable(install, "softarm_sim", "sim_node")), "--ros-args",
-                             "-p", f"modules:={modules}", "-p", f"fidelity:={fidelity}"], env)]
+        return [
+            procs.start(
+                [
+                    str(executable(install, "softarm_sim", "sim_node")),
+                    "--ros-args",
+                    "-p",
+                    f"modules:={modules}",
+                    "-p",
+                    f"fidelity:={fidelity}",
+                ],
+                env,
+            )
+        ]
     if kind != "rig":
         raise ValueError(f"unknown back end {kind!r}")
     motor_yaml = config(install, "softarm_drivers", "motor.yaml")
     tracker_yaml = config(install, "softarm_drivers", "tracker.yaml")
     dxl, trakstar = tmp / "dxl", tmp / "trakstar"
     # The emulator reads the nodes' own parameter files: one tendon map, one static transform.
-    rig = procs.start([str(executable(install, "softarm_drivers", "pcc_rig_emulator")),
-                       "--dynamixel-link", str(dxl), "--trakstar-link", str(trakstar),
-                       "--motor-params", str(motor_yaml), "--tracker-params", str(tracker_yaml),
-                       "--lag", str(RIG_LAG_S), "--tracker-noise", str(RIG_NOISE_M),
-                       "--modules", str(modules)], env)
+    rig = procs.start(
+        [
+            str(executable(install, "softarm_drivers", "pcc_rig_emulator")),
+            "--dynamixel-link",
+            str(dxl),
+            "--trakstar-link",
+            str(trakstar),
+            "--motor-params",
+            str(motor_yaml),
+            "--tracker-params",
+            str(tracker_yaml),
+            "--lag",
+            str(RIG_LAG_S),
+            "--tracker-noise",
+            str(RIG_NOISE_M),
+            "--modules",
+            str(modules),
+        ],
+        env,
+    )
     _wait_line(procs, rig, "pcc rig ready")
-    tracker = procs.start([str(executable(install, "softarm_drivers", "tracker_node")), "--ros-args",
-                           "--params-file", str(tracker_yaml), "-p", f"port:={trakstar}"], env)
-    motor = procs.start([str(executable(install, "softarm_drivers", "motor_node")), "--ros-args",
-                         "--params-file", str(motor_yaml), "-p", f"port:={dxl}",
-                         "-p", f"modules:={modules}"], env)
+    tracker = procs.start(
+        [
+            str(executable(install, "softarm_drivers", "tracker_node")),
+            "--ros-args",
+            "--params-file",
+            str(tracker_yaml),
+            "-p",
+            f"port:={trakstar}",
+        ],
+        env,
+    )
+    motor = procs.start(
+        [
+            str(executable(install, "softarm_drivers", "motor_node")),
+            "--ros-args",
+            "--params-file",
+            str(motor_yaml),
+            "-p",
+            f"port:={dxl}",
+            "-p",
+            f"modules:={modules}",
+        ],
+        env,
+    )
     return [rig, tracker, motor]
 
 
-def start_upper_graph(procs: helpers.ProcessManager, install: Path, env: dict[str, str],
-                      policy_file: Path, save_file: Path, modules: int = 1) -> subprocess.Popen[bytes]:
+def start_upper_graph(
+    procs: helpers.ProcessManager,
+    install: Path,
+    env: dict[str, str],
+    policy_file: Path,
+    save_file: Path,
+    modules: int = 1,
+) -> subprocess.Popen[bytes]:
     """cpg + estimator + learner, the same command lines for every back end; returns the learner
     once it is ready."""
-    procs.start([str(executable(install, "softarm_cpg", "cpg_node")), "--ros-args",
-                 "-p", f"modules:={modules}"], env)
-    procs.start([str(executable(install, "softarm_estimator", "estimator_node")), "--ros-args",
-                 "-p", "publish_rate_hz:=20.0"], env)
-    learner = procs.start([str(executable(install, "softarm_learner", "learner_node")), "--ros-args",
-                           "--params-file", str(config(install, "softarm_learner", "learner.yaml")),
-                           "-p", f"policy_file:={policy_file}", "-p", f"save_file:={save_file}",
-                           "-p", "seed:=1", "-p", f"settle_time_s:={SETTLE_S}",
-                           "-p", f"modules:={modules}"], env)
+    procs.start([str(executable(install, "softarm_cpg", "cpg_node")), "--ros-args", "-p", f"modules:={modules}"], env)
+    procs.start(
+        [str(executable(install, "softarm_estimator", "estimator_node")), "--ros-args", "-p", "publish_rate_hz:=20.0"],
+        env,
+    )
+    learner = procs.start(
+        [
+            str(executable(install, "softarm_learner", "learner_node")),
+            "--ros-args",
+            "--params-file",
+            str(config(install, "softarm_learner", "learner.yaml")),
+            "-p",
+            f"policy_file:={policy_file}",
+            "-p",
+            f"save_file:={save_file}",
+            "-p",
+            "seed:=1",
+            "-p",
+            f"settle_time_s:={SETTLE_S}",
+            "-p",
+            f"modules:={modules}",
+        ],
+        env,
+    )
     _wait_line(procs, learner, "learner_node ready")
     return learner
 
@@ -115,13 +185,20 @@ def assert_one_back_end(probe: Probe) -> None:
     DDS domain (e.g. a parallel test session whose pid-derived ROS_DOMAIN_ID collides)."""
     for topic in (f"{NS}/tracker/pose", f"{NS}/joint_states"):
         n = probe.node.count_publishers(topic)
-        assert n == 1, (f"{n} publishers of {topic} on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}: another "
-                        "graph shares the domain; rerun with SOFTARM_TEST_ROS_DOMAIN_ID set to a free id")
+        assert n == 1, (
+            f"{n} publishers of {topic} on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}: another "
+            "graph shares the domain; rerun with SOFTARM_TEST_ROS_DOMAIN_ID set to a free id"
+        )
 
 
-def check_static_pose(probe: Probe, x: Sequence[float], geometry: ModuleGeometry | ArmLayout = ModuleGeometry(),
-                      pos_tol: float = 5e-4, angle_tol_deg: float = 0.5,
-                      joint_tol: float = 2e-5) -> tuple[float, float]:
+def check_static_pose(
+    probe: Probe,
+    x: Sequence[float],
+    geometry: ModuleGeometry | ArmLayout = ModuleGeometry(),
+    pos_tol: float = 5e-4,
+    angle_tol_deg: float = 0.5,
+    joint_tol: float = 2e-5,
+) -> tuple[float, float]:
     """Hold tendon command ``x`` on cpg/command (before cpg_node runs), wait for joint_states to
     reach it, and compare the mean reported tip pose with the PCC model at ``x``: the tendon map,
     winding directions, static transform and quaternion order all in one (3N tendons for an
@@ -136,21 +213,26 @@ def check_static_pose(probe: Probe, x: Sequence[float], geometry: ModuleGeometry
         p, o = m.pose.position, m.pose.orientation
         poses.append((time.monotonic(), np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])))
 
-    subs = [node.create_subscription(JointState, f"{NS}/joint_states",
-                                     lambda m: joints.append(np.array(m.position)), 10),
-            node.create_subscription(PoseStamped, f"{NS}/tracker/pose", on_pose, 100)]
+    subs = [
+        node.create_subscription(JointState, f"{NS}/joint_states", lambda m: joints.append(np.array(m.position)), 10),
+        node.create_subscription(PoseStamped, f"{NS}/tracker/pose", on_pose, 100),
+    ]
 
     def send() -> None:
-        msg = JointState(name=[f"tendon_{j}" for j in range(1, len(x) + 1)], position=x.tolist(),
-                         velocity=[0.0] * len(x))
+        msg = JointState(
+            name=[f"tendon_{j}" for j in range(1, len(x) + 1)], position=x.tolist(), velocity=[0.0] * len(x)
+        )
         msg.header.stamp = node.get_clock().now().to_msg()
         pub.publish(msg)
 
     timer = node.create_timer(0.02, send)  # steady commands, or the motor driver's watchdog holds
     try:
         probe.spin_until(lambda: pub.get_subscription_count() > 0, STARTUP, "a cpg/command subscriber")
-        probe.spin_until(lambda: joints and np.allclose(joints[-1], x, atol=joint_tol), STARTUP,
-                         lambda: f"joint_states to reach {x} (last {joints[-1:]})")
+        probe.spin_until(
+            lambda: joints and np.allclose(joints[-1], x, atol=joint_tol),
+            STARTUP,
+            lambda: f"joint_states to reach {x} (last {joints[-1:]})",
+        )
         reached = time.monotonic() + 0.3  # the servo lag and the tracker's latency
         probe.spin_until(lambda: sum(t > reached for t, _, _ in poses) >= 20, STARTUP, "tracker poses")
     finally:
@@ -171,13 +253,15 @@ def check_static_pose(probe: Probe, x: Sequence[float], geometry: ModuleGeometry
 def predicted_errors(policy: Policy, targets: np.ndarray, actuator_lag_s: float) -> np.ndarray:
     """The errors the exact steady state of the PCC arm (the policy's layout, with this actuator
     lag) gives the policy's actions: what a correct graph must measure."""
-    plant = ExactPlant(CPGConfig(frequency_hz=1.0), policy.layout,
-                       dataclasses.replace(KINEMATIC, actuator_lag_s=actuator_lag_s))
+    plant = ExactPlant(
+        CPGConfig(frequency_hz=1.0), policy.layout, dataclasses.replace(KINEMATIC, actuator_lag_s=actuator_lag_s)
+    )
     return error(targets, plant.measure(policy.predict(targets)), policy.amplitude_ranges)
 
 
-def reproduce_targets(probe: Probe, policy_file: Path, targets: np.ndarray,
-                      actuator_lag_s: float) -> tuple[list[float], np.ndarray]:
+def reproduce_targets(
+    probe: Probe, policy_file: Path, targets: np.ndarray, actuator_lag_s: float
+) -> tuple[list[float], np.ndarray]:
     """THE check, the same for every back end: a reproduce request per target through
     learner/set_target; each must succeed with one noiseless policy step and a consistent error,
     the mean error must be <= MAX_MEAN_ERROR, and each error must be the one the closed-form
@@ -215,8 +299,11 @@ def driver_diagnostics(probe: Probe, timeout: float = 5.0) -> dict[str, tuple[in
 
     sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     try:
-        probe.spin_until(lambda: len(seen) == len(DRIVER_DIAGNOSTICS), timeout,
-                         lambda: f"diagnostics of both drivers (got {sorted(seen)})")
+        probe.spin_until(
+            lambda: len(seen) == len(DRIVER_DIAGNOSTICS),
+            timeout,
+            lambda: f"diagnostics of both drivers (got {sorted(seen)})",
+        )
     finally:
         probe.node.destroy_subscription(sub)
     return seen
@@ -235,4 +322,3 @@ def motor_limits_fit_the_cpg(motor: dict[str, object], max_amplitude: float, fre
     if float(motor.get("max_speed", 0.25)) < speed:
         problems.append(f"max_speed {motor.get('max_speed')} below the CPG's {speed:.3f} m/s")
     return problems
-

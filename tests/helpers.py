@@ -34,9 +34,7 @@ def dds_isolation_env(pid: int | None = None) -> dict[str, str]:
     SOFTARM_TEST_ROS_DOMAIN_ID overrides the id (e.g. to watch a test with ``ros2 topic``).
     """
     override = os.environ.get("SOFTARM_TEST_ROS_DOMAIN_ID")
-    domain_id = (
-        int(override) if override else 1 + (os.getpid() if pid is None else pid) % 101
-    )
+    domain_id = int(override) if override else 1 + (os.getpid() if pid is None else pid) % 101
     return {
         "ROS_DOMAIN_ID": str(domain_id),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -141,9 +139,7 @@ def call_service(
     spin_target = node if spinner is None else spinner
     client = node.create_client(srv_type, name)
     try:
-        spin_until(
-            spin_target, client.service_is_ready, timeout, f"service {name} to appear"
-        )
+        spin_until(spin_target, client.service_is_ready, timeout, f"service {name} to appear")
         future = client.call_async(request)
         spin_until(spin_target, future.done, timeout, f"response from service {name}")
         if future.exception() is not None:

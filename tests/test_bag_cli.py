@@ -44,24 +44,33 @@ def pose(t: float) -> PoseStamped:
 
 
 @pytest.fixture
-def recorded_bag(tmp_path: Path, rclpy_node: Node, start_process: Callable[..., Any], ros_env: dict,
-                 install_dir: Path) -> Path:
+def recorded_bag(
+    tmp_path: Path, rclpy_node: Node, start_process: Callable[..., Any], ros_env: dict, install_dir: Path
+) -> Path:
     node = rclpy_node
     exe = install_dir / "softarm_estimator" / "lib" / "softarm_estimator" / "estimator_node"
-    start_process([str(exe), "--ros-args", "-p", "frequency_hz:=1.0", "-p", "publish_rate_hz:=20.0"], ros_env,
-                  name="estimator_node")
+    start_process(
+        [str(exe), "--ros-args", "-p", "frequency_hz:=1.0", "-p", "publish_rate_hz:=20.0"],
+        ros_env,
+        name="estimator_node",
+    )
     bag = tmp_path / "run1"
     pub = node.create_publisher(PoseStamped, f"{NS}/tracker/pose", 500)
-    with BagRecorder(node, bag, {f"{NS}/tracker/pose": PoseStamped,
-                                 f"{NS}/estimator/features": Float64MultiArray}) as recorder:
+    with BagRecorder(
+        node, bag, {f"{NS}/tracker/pose": PoseStamped, f"{NS}/estimator/features": Float64MultiArray}
+    ) as recorder:
         spin_until(node, lambda: pub.get_subscription_count() >= 2, 30.0, "estimator_node and the recorder")
         spin_until(node, lambda: node.count_publishers(f"{NS}/estimator/features") > 0, 10.0, "estimator publisher")
         for i in range(300):  # 3 s of stamp time at 100 Hz
             pub.publish(pose(50.0 + 0.01 * i))
             if i % 10 == 0:
                 spin_until(node, lambda: True, 1.0)
-        spin_until(node, lambda: recorder.counts[f"{NS}/tracker/pose"] >= 300
-                   and recorder.counts[f"{NS}/estimator/features"] >= 30, 20.0, "poses and features recorded")
+        spin_until(
+            node,
+            lambda: recorder.counts[f"{NS}/tracker/pose"] >= 300 and recorder.counts[f"{NS}/estimator/features"] >= 30,
+            20.0,
+            "poses and features recorded",
+        )
     return bag
 
 
@@ -71,8 +80,9 @@ def run_cli(*argv: str) -> tuple[int, str, str]:
     return p.returncode, p.stdout, p.stderr
 
 
-def test_info_and_features_of_a_recorded_bag(recorded_bag: Path, tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_and_features_of_a_recorded_bag(
+    recorded_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bag = recorded_bag
     assert any(bag.glob("*.mcap"))
     assert bag_cli.main(["info", str(bag)]) == 0
@@ -127,8 +137,9 @@ def test_clear_errors(tmp_path: Path) -> None:
     params = store.types["std_msgs/msg/Float64MultiArray"]
     layout = store.types["std_msgs/msg/MultiArrayLayout"]
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conn = writer.add_connection(f"{NS}/cpg/params", "std_msgs/msg/Float64MultiArray", typestore=store,
-                                     offered_qos_profiles=_offered_qos())
+        conn = writer.add_connection(
+            f"{NS}/cpg/params", "std_msgs/msg/Float64MultiArray", typestore=store, offered_qos_profiles=_offered_qos()
+        )
         msg = params(layout=layout(dim=[], data_offset=0), data=np.array([0.01, 0.01, 0.01, 2.0, 4.0]))
         writer.write(conn, 1_000_000_000, store.serialize_cdr(msg, "std_msgs/msg/Float64MultiArray"))
     code, out, err = run_cli("info", str(bag))

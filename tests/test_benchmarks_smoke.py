@@ -24,11 +24,32 @@ def test_bench_transfer_help() -> None:
 
 def test_bench_transfer_core_tiny(tmp_path: Path) -> None:
     """Core mode on two plants, two methods, two targets, budget 3 (a small policy trained first)."""
-    out = subprocess.run([sys.executable, str(TRANSFER), "--core", "--quick", "--targets", "2", "--budget", "3",
-                          "--plants", "nominal,mismatched", "--methods", "cacla,broyden",
-                          "--policy", str(tmp_path / "policy" / "policy.npz"), "--out", str(tmp_path / "out"),
-                          "--train-args", "--quick --workspace-size 300 --epochs 1"],
-                         capture_output=True, text=True, timeout=240, cwd=tmp_path)
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(TRANSFER),
+            "--core",
+            "--quick",
+            "--targets",
+            "2",
+            "--budget",
+            "3",
+            "--plants",
+            "nominal,mismatched",
+            "--methods",
+            "cacla,broyden",
+            "--policy",
+            str(tmp_path / "policy" / "policy.npz"),
+            "--out",
+            str(tmp_path / "out"),
+            "--train-args",
+            "--quick --workspace-size 300 --epochs 1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=tmp_path,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     data = json.loads((tmp_path / "out" / "transfer.json").read_text())
     assert (tmp_path / "out" / "transfer.png").stat().st_size > 0

@@ -28,8 +28,11 @@ from softarm_bringup.description import NAMESPACE, RIG_ARGUMENTS, RIGS, ShareFil
 pytestmark = pytest.mark.unit
 
 LAUNCH_DIR = helpers.REPO_ROOT / "softarm_bringup" / "launch"
-LAUNCH_FILES = {"sim": "softarm_sim.launch.py", "emulated": "softarm_emulated.launch.py",
-                "real": "softarm_rig.launch.py"}
+LAUNCH_FILES = {
+    "sim": "softarm_sim.launch.py",
+    "emulated": "softarm_emulated.launch.py",
+    "real": "softarm_rig.launch.py",
+}
 
 # launch argument -> (softarm-bringup option, a value other than the default)
 OPTIONS: dict[str, tuple[str, str]] = {
@@ -52,6 +55,7 @@ OPTIONS: dict[str, tuple[str, str]] = {
 
 
 # ------------------------------------------------------------------------ launch stand-ins
+
 
 class Recorded:
     """Any launch class: keeps its arguments."""
@@ -122,11 +126,17 @@ class RegisterEventHandler(Unused):
 def launch_stand_ins(monkeypatch: pytest.MonkeyPatch) -> None:
     modules = {
         "launch": {"LaunchDescription": LaunchDescription},
-        "launch.actions": {"DeclareLaunchArgument": DeclareLaunchArgument, "OpaqueFunction": OpaqueFunction,
-                           "ExecuteProcess": ExecuteProcess, "RegisterEventHandler": RegisterEventHandler},
-        "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration,
-                                 "PathJoinSubstitution": PathJoinSubstitution,
-                                 "PythonExpression": PythonExpression},
+        "launch.actions": {
+            "DeclareLaunchArgument": DeclareLaunchArgument,
+            "OpaqueFunction": OpaqueFunction,
+            "ExecuteProcess": ExecuteProcess,
+            "RegisterEventHandler": RegisterEventHandler,
+        },
+        "launch.substitutions": {
+            "LaunchConfiguration": LaunchConfiguration,
+            "PathJoinSubstitution": PathJoinSubstitution,
+            "PythonExpression": PythonExpression,
+        },
         "launch_ros": {},
         "launch_ros.actions": {"Node": Node},
         "launch_ros.substitutions": {"FindPackageShare": FindPackageShare, "FindPackagePrefix": FindPackagePrefix},
@@ -138,8 +148,9 @@ def launch_stand_ins(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sys.modules["launch"], "actions", sys.modules["launch.actions"], raising=False)
     monkeypatch.setattr(sys.modules["launch"], "substitutions", sys.modules["launch.substitutions"], raising=False)
     monkeypatch.setattr(sys.modules["launch_ros"], "actions", sys.modules["launch_ros.actions"], raising=False)
-    monkeypatch.setattr(sys.modules["launch_ros"], "substitutions", sys.modules["launch_ros.substitutions"],
-                        raising=False)
+    monkeypatch.setattr(
+        sys.modules["launch_ros"], "substitutions", sys.modules["launch_ros.substitutions"], raising=False
+    )
 
 
 class FakeContext:
@@ -160,8 +171,7 @@ def run_launch_file(rig: str, arguments: dict[str, str]) -> tuple[dict[str, str]
     the actions rendered by ``rendered_action``)."""
     description = load_launch_file(LAUNCH_DIR / LAUNCH_FILES[rig]).generate_launch_description()
     assert isinstance(description, LaunchDescription)
-    declared = {e.name: e.kwargs["default_value"] for e in description.entities
-                if isinstance(e, DeclareLaunchArgument)}
+    declared = {e.name: e.kwargs["default_value"] for e in description.entities if isinstance(e, DeclareLaunchArgument)}
     unknown = set(arguments) - set(declared)
     assert not unknown, f"{LAUNCH_FILES[rig]} does not declare {sorted(unknown)}"
     context = FakeContext({**declared, **arguments})  # what DeclareLaunchArgument does with defaults
@@ -195,8 +205,14 @@ def rendered_action(action: Any) -> tuple[Any, ...]:
     kw = action.kwargs
     if isinstance(action, Node):
         params_file, overrides = kw["parameters"]
-        return ("node", kw["package"], kw["executable"], "/" + kw["namespace"].strip("/"),
-                rendered_path(params_file), typed(overrides))
+        return (
+            "node",
+            kw["package"],
+            kw["executable"],
+            "/" + kw["namespace"].strip("/"),
+            rendered_path(params_file),
+            typed(overrides),
+        )
     assert isinstance(action, ExecuteProcess), action
     exe, *args = (rendered_path(c) for c in kw["cmd"])
     kind, package, path = exe
@@ -214,11 +230,20 @@ def bringup_commands(rig: str, options: list[str]) -> list[tuple[Any, ...]]:
     out: list[tuple[Any, ...]] = []
     for c in node_commands(config):
         if c.params_file is None:
-            out.append(("process", c.spec.package, c.spec.executable, None, None,
-                        tuple(share(a) if isinstance(a, ShareFile) else a for a in c.arguments)))
+            out.append(
+                (
+                    "process",
+                    c.spec.package,
+                    c.spec.executable,
+                    None,
+                    None,
+                    tuple(share(a) if isinstance(a, ShareFile) else a for a in c.arguments),
+                )
+            )
         else:
-            out.append(("node", c.spec.package, c.spec.executable, NAMESPACE, share(c.params_file),
-                        typed(c.parameters)))
+            out.append(
+                ("node", c.spec.package, c.spec.executable, NAMESPACE, share(c.params_file), typed(c.parameters))
+            )
     return out
 
 
@@ -227,6 +252,7 @@ def options_for(arguments: dict[str, str]) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------ tests
+
 
 @pytest.mark.parametrize("rig", sorted(LAUNCH_FILES))
 def test_defaults_are_the_same(rig: str, launch_stand_ins: None) -> None:

@@ -49,8 +49,20 @@ class DemoRun:
 def demo_run(tmp_path_factory: pytest.TempPathFactory, env: dict[str, str], demo_exe: Path) -> DemoRun:
     base = tmp_path_factory.mktemp("demo")
     out, policy = base / "out", base / "policy" / "policy.npz"
-    cmd = [str(demo_exe), "--out", str(out), "--policy", str(policy), TRAIN_ARGS, "--targets", "2",
-           "--learn-iterations", "3", "--seed", "1"]
+    cmd = [
+        str(demo_exe),
+        "--out",
+        str(out),
+        "--policy",
+        str(policy),
+        TRAIN_ARGS,
+        "--targets",
+        "2",
+        "--learn-iterations",
+        "3",
+        "--seed",
+        "1",
+    ]
     run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, check=False)
     print(run.stdout + run.stderr[-3000:])
     return DemoRun(run, out, policy)
@@ -112,18 +124,26 @@ def test_demo_trains_reproduces_learns_and_reports(demo_run: DemoRun) -> None:
     assert_all_gone([p["pid"] for p in procs])
 
 
-def start_long_demo(process_manager: helpers.ProcessManager, env: dict[str, str], demo_exe: Path,
-                    policy: Path, out: Path) -> subprocess.Popen[bytes]:
-    proc = process_manager.start([str(demo_exe), "--out", str(out), "--policy", str(policy), "--targets", "20",
-                                  "--no-bag"], env, name="softarm-demo")
-    helpers.wait_for(lambda: "[1/20]" in process_manager.output(proc) or proc.poll() is not None, 120.0,
-                     message=lambda: "the first target:\n" + process_manager.output(proc))
+def start_long_demo(
+    process_manager: helpers.ProcessManager, env: dict[str, str], demo_exe: Path, policy: Path, out: Path
+) -> subprocess.Popen[bytes]:
+    proc = process_manager.start(
+        [str(demo_exe), "--out", str(out), "--policy", str(policy), "--targets", "20", "--no-bag"],
+        env,
+        name="softarm-demo",
+    )
+    helpers.wait_for(
+        lambda: "[1/20]" in process_manager.output(proc) or proc.poll() is not None,
+        120.0,
+        message=lambda: "the first target:\n" + process_manager.output(proc),
+    )
     assert proc.poll() is None, process_manager.output(proc)
     return proc
 
 
-def test_ctrl_c_stops_every_process(demo_run: DemoRun, env: dict[str, str], demo_exe: Path, tmp_path: Path,
-                                    process_manager: helpers.ProcessManager) -> None:
+def test_ctrl_c_stops_every_process(
+    demo_run: DemoRun, env: dict[str, str], demo_exe: Path, tmp_path: Path, process_manager: helpers.ProcessManager
+) -> None:
     assert demo_run.policy.is_file(), "needs the policy of the full run"
     proc = start_long_demo(process_manager, env, demo_exe, demo_run.policy, tmp_path / "out")
     pids = rig_pids(tmp_path / "out")
@@ -135,8 +155,9 @@ def test_ctrl_c_stops_every_process(demo_run: DemoRun, env: dict[str, str], demo
     assert not (tmp_path / "out" / "summary.json").exists()
 
 
-def test_a_dying_node_stops_the_demo_and_the_rest(demo_run: DemoRun, env: dict[str, str], demo_exe: Path,
-                                                  tmp_path: Path, process_manager: helpers.ProcessManager) -> None:
+def test_a_dying_node_stops_the_demo_and_the_rest(
+    demo_run: DemoRun, env: dict[str, str], demo_exe: Path, tmp_path: Path, process_manager: helpers.ProcessManager
+) -> None:
     assert demo_run.policy.is_file(), "needs the policy of the full run"
     proc = start_long_demo(process_manager, env, demo_exe, demo_run.policy, tmp_path / "out")
     info = json.loads((tmp_path / "out" / "processes.json").read_text())

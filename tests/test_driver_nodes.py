@@ -56,7 +56,6 @@ RPY_DEG = (0.0, 0.0, 90.0)
 BASE_FROM_TRACKER = Transform.from_rpy_degrees(TRANSLATION, RPY_DEG)
 
 
-
 def _observed_rate(inbox, seconds: float, what: str) -> tuple[list, float]:
     """Messages received over the next ``seconds`` and their rate (Hz, first to last)."""
     t0 = time.monotonic()
@@ -86,6 +85,7 @@ def _get_params(probe: RosProbe, node: str, *names: str) -> list:
     out = [Parameter.from_parameter_msg(ParameterMsg(name=n, value=v)).value for n, v in zip(names, values)]
     return [v if isinstance(v, (str, bool, int, float)) else list(v) for v in out]
 
+
 class SettablePose:
     """position_fn whose pose the test sets (tracker frame, the device's (w, x, y, z) order)."""
 
@@ -104,9 +104,7 @@ def _matches(msg: PoseStamped, pose: SettablePose) -> bool:
     got_p = np.array([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
     o = msg.pose.orientation
     got_q = np.array([o.x, o.y, o.z, o.w])
-    return bool(
-        np.allclose(got_p, p, atol=POS_TOL) and abs(abs(float(got_q @ q)) - 1.0) < 1e-5
-    )
+    return bool(np.allclose(got_p, p, atol=POS_TOL) and abs(abs(float(got_q @ q)) - 1.0) < 1e-5)
 
 
 @pytest.fixture(scope="class")
@@ -171,9 +169,7 @@ class TestTrackerNode:
 
     def test_tracker_diagnostics_ok(self, tracker) -> None:
         _, _, _, diags, _ = tracker
-        status = wait_for(
-            lambda: diag_status(diags, TRACKER_DIAG), 5, "tracker diagnostics"
-        )
+        status = wait_for(lambda: diag_status(diags, TRACKER_DIAG), 5, "tracker diagnostics")
         assert _level(status) == 0, status.message
         assert diag_values(status)["state"] == "streaming"
 
@@ -181,9 +177,7 @@ class TestTrackerNode:
         emu, pose, poses, diags, _ = tracker
         t0 = time.monotonic()
         for k in range(10):
-            emu.inject(
-                bytes([0x85, 0x11, 0x7F, 0x00]) if k % 2 else b"\xff" * 30
-            )  # line noise
+            emu.inject(bytes([0x85, 0x11, 0x7F, 0x00]) if k % 2 else b"\xff" * 30)  # line noise
             emu.truncate_next(3 + k)
             time.sleep(0.03)
             emu.misalign_next()
@@ -220,20 +214,14 @@ class TestTrackerNode:
         emu.unplug()
         try:
             _wait_tracker_error(diags, "unplug diagnosed")
-            time.sleep(
-                0.5
-            )  # let it fail a few reconnect attempts (back-off) while unplugged
+            time.sleep(0.5)  # let it fail a few reconnect attempts (back-off) while unplugged
             assert node.alive()
         finally:
             emu.replug()
         n = poses.count()
         wait_for(lambda: poses.count() > n + 20, 8, "poses after replug")
         status = wait_for(
-            lambda: (
-                (s := diag_status(diags, TRACKER_DIAG, since=time.monotonic() - 0.3))
-                and _level(s) == 0
-                and s
-            ),
+            lambda: (s := diag_status(diags, TRACKER_DIAG, since=time.monotonic() - 0.3)) and _level(s) == 0 and s,
             5,
             "healthy again",
         )
@@ -299,9 +287,7 @@ class TestTrackerNode:
             ({"hemisphere": "sideways"}, "hemisphere"),
         ],
     )
-    def test_tracker_bad_parameters_clear_error(
-        self, params: dict, needle: str
-    ) -> None:
+    def test_tracker_bad_parameters_clear_error(self, params: dict, needle: str) -> None:
         node = NodeProcess("tracker_node", {"port": "/nonexistent/tty", **params})
         try:
             wait_for(lambda: not node.alive(), STARTUP, "node to refuse to start")
@@ -344,9 +330,7 @@ class CommandStream:
 
 @pytest.fixture(scope="class")
 def motors(probe):
-    emu = DynamixelEmulator(
-        initial_positions=TMAP.to_ticks(START_M).tolist(), lag_tau=0.02
-    ).start()
+    emu = DynamixelEmulator(initial_positions=TMAP.to_ticks(START_M).tolist(), lag_tau=0.02).start()
     states = probe.subscribe(JointState, "/softarm/joint_states")
     diags = probe.subscribe(DiagnosticArray, "/diagnostics")
     cmd = CommandStream(probe)
@@ -385,29 +369,17 @@ def _positions(msg: JointState) -> np.ndarray:
 
 
 def _goals_at(emu: DynamixelEmulator, x) -> bool:
-    return bool(
-        np.all(np.abs(emu.goal_positions() - TMAP.to_ticks(TMAP.clamp(x))) <= 1)
-    )
+    return bool(np.all(np.abs(emu.goal_positions() - TMAP.to_ticks(TMAP.clamp(x))) <= 1))
 
 
 def _max_goal_step(emu: DynamixelEmulator, since: float) -> float:
     writes = [g for t, g in emu.goal_writes if t >= since]
-    return (
-        float(np.max(np.abs(np.diff(np.array(writes), axis=0))))
-        if len(writes) > 1
-        else 0.0
-    )
+    return float(np.max(np.abs(np.diff(np.array(writes), axis=0)))) if len(writes) > 1 else 0.0
 
 
-def _motor_diag(
-    diags, pred=lambda s: True, timeout: float = 5.0, what: str = "motor diagnostics"
-):
+def _motor_diag(diags, pred=lambda s: True, timeout: float = 5.0, what: str = "motor diagnostics"):
     return wait_for(
-        lambda: (
-            (s := diag_status(diags, MOTOR_DIAG, since=time.monotonic() - 0.3))
-            and pred(s)
-            and s
-        ),
+        lambda: (s := diag_status(diags, MOTOR_DIAG, since=time.monotonic() - 0.3)) and pred(s) and s,
         timeout,
         what,
     )
@@ -419,13 +391,9 @@ class TestMotorNode:
     def test_motor_starts_from_present_without_jump(self, motors) -> None:
         emu, states, _, _, _ = motors
         first_goal = emu.goal_writes[0][1]
-        assert np.all(
-            np.abs(np.array(first_goal) - TMAP.to_ticks(START_M)) <= 1
-        )  # goal = present
+        assert np.all(np.abs(np.array(first_goal) - TMAP.to_ticks(START_M)) <= 1)  # goal = present
         assert emu.torque_enabled() == [True] * 3
-        assert all(
-            emu.read_table(i, dp.ADDR_OPERATING_MODE, 1) == b"\x04" for i in (1, 2, 3)
-        )
+        assert all(emu.read_table(i, dp.ADDR_OPERATING_MODE, 1) == b"\x04" for i in (1, 2, 3))
         msg = states.messages()[0]
         assert list(msg.name) == ["tendon_1", "tendon_2", "tendon_3"]
         assert np.allclose(_positions(msg), START_M, atol=TMAP.metres_per_tick)
@@ -445,17 +413,13 @@ class TestMotorNode:
         cmd.x = target
         wait_for(lambda: _goals_at(emu, target), 5, "goals at the command")
         assert _max_goal_step(emu, t0) <= STEP_TICKS + 1  # ramp, no jump
-        assert (
-            time.monotonic() - t0 > 0.019 / MAX_SPEED * 0.8
-        )  # the 19 mm move took its time
+        assert time.monotonic() - t0 > 0.019 / MAX_SPEED * 0.8  # the 19 mm move took its time
         wait_for(
             lambda: np.allclose(_positions(states.last()), target, atol=2e-5),
             3,
             "joint_states at the command",
         )
-        _motor_diag(
-            diags, lambda s: "following" in s.message, what="'following commands'"
-        )
+        _motor_diag(diags, lambda s: "following" in s.message, what="'following commands'")
 
     def test_motor_clamps_to_limits(self, motors) -> None:
         emu, _, _, cmd, _ = motors
@@ -496,42 +460,30 @@ class TestMotorNode:
             "ramp started",
         )
         cmd.x = None  # commands stop mid-ramp
-        _motor_diag(
-            diags, lambda s: diag_values(s)["holding"] == "True", what="holding"
-        )
+        _motor_diag(diags, lambda s: diag_values(s)["holding"] == "True", what="holding")
         held = emu.goal_positions()
         t0 = time.monotonic()
         wait_for(lambda: time.monotonic() - t0 > 0.5, 1, "0.5 s of holding")
-        assert np.array_equal(
-            emu.goal_positions(), held
-        )  # holds, does not finish the ramp
+        assert np.array_equal(emu.goal_positions(), held)  # holds, does not finish the ramp
         assert not _goals_at(emu, [0.0, 0.04, 0.0])
         assert np.all(np.abs(emu.present_positions() - held) <= 2)  # held where it was
         t1 = time.monotonic()
         cmd.x = [0.0, 0.04, 0.0]
-        wait_for(
-            lambda: _goals_at(emu, cmd.x), 5, "goals at the command after the hold"
-        )
+        wait_for(lambda: _goals_at(emu, cmd.x), 5, "goals at the command after the hold")
         assert _max_goal_step(emu, t1) <= STEP_TICKS + 1
 
     def test_motor_torque_service(self, motors, probe) -> None:
         emu, _, _, cmd, _ = motors
         cmd.x = None
-        res = probe.call(
-            SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=False)
-        )
+        res = probe.call(SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=False))
         assert res.success, res.message
         assert emu.torque_enabled() == [False] * 3
         moved = int(TMAP.to_ticks([0.035, 0, 0])[0])
         emu.set_present(1, moved)  # somebody turns motor 1 by hand while torque is off
-        res = probe.call(
-            SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=True)
-        )
+        res = probe.call(SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=True))
         assert res.success, res.message
         assert emu.torque_enabled() == [True] * 3
-        assert (
-            abs(emu.goal_positions()[0] - moved) <= 1
-        )  # torque on where it is: no jump back
+        assert abs(emu.goal_positions()[0] - moved) <= 1  # torque on where it is: no jump back
 
     def test_motor_hardware_error_diagnosed_and_cleared(self, motors, probe) -> None:
         emu, _, diags, _, node = motors
@@ -546,9 +498,7 @@ class TestMotorNode:
             assert node.alive()
         finally:
             emu.set_hardware_error(2, 0)
-        res = probe.call(
-            SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=True)
-        )
+        res = probe.call(SetBool, "/softarm/motor/enable_torque", SetBool.Request(data=True))
         assert res.success, res.message
         _motor_diag(diags, lambda s: _level(s) == 0, what="healthy after clearing")
 
@@ -598,9 +548,7 @@ class TestMotorNode:
             emu.replug()
         n = states.count()
         wait_for(lambda: states.count() > n + 20, 8, "joint_states after reconnect")
-        status = _motor_diag(
-            diags, lambda s: _level(s) == 0, what="healthy after reconnect"
-        )
+        status = _motor_diag(diags, lambda s: _level(s) == 0, what="healthy after reconnect")
         assert int(diag_values(status)["reconnects"]) > reconnects
         assert emu.torque_enabled() == [True] * 3
         cmd.x = [0.01, 0.01, 0.01]
@@ -625,7 +573,11 @@ class TestMotorNode:
         assert "max_position" in reasons[2] and "3 values" in reasons[2]
         assert "min_position must not exceed max_position" in reasons[3]
         assert _get_params(probe, name, "port", "control_rate", "max_position", "min_position", "max_speed") == [
-            emu.link_path, RATE, list(TMAP.max_position), list(TMAP.min_position), MAX_SPEED
+            emu.link_path,
+            RATE,
+            list(TMAP.max_position),
+            list(TMAP.min_position),
+            MAX_SPEED,
         ]
 
     def test_motor_max_speed_set_at_runtime_is_applied(self, motors, probe) -> None:

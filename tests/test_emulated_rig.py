@@ -69,11 +69,16 @@ def test_pcc_rig_emulator_is_installed_with_help(install_dir: Path, ros_env: dic
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_the_same_graph_reproduces_held_out_targets(backend: str, process_manager: helpers.ProcessManager,
-                                                    install_dir: Path, env: dict[str, str],  # noqa: F811
-                                                    probe: Probe, trained: Path,  # noqa: F811
-                                                    workspace: dict[str, np.ndarray],  # noqa: F811
-                                                    tmp_path: Path) -> None:
+def test_the_same_graph_reproduces_held_out_targets(
+    backend: str,
+    process_manager: helpers.ProcessManager,
+    install_dir: Path,
+    env: dict[str, str],  # noqa: F811
+    probe: Probe,  # noqa: F811
+    trained: Path,  # noqa: F811
+    workspace: dict[str, np.ndarray],  # noqa: F811
+    tmp_path: Path,
+) -> None:
     start = time.monotonic()
     start_backend(backend, process_manager, install_dir, env, tmp_path)
     pos_err, ang_err = check_static_pose(probe, STATIC_X, **(TWIN_STATIC_TOL if backend == "twin" else {}))
@@ -83,10 +88,12 @@ def test_the_same_graph_reproduces_held_out_targets(backend: str, process_manage
     targets = held_out(workspace, N_TARGETS)
     assert Policy.load(policy_file).knows(targets).all()
     errors, predicted = reproduce_targets(probe, policy_file, targets, ACTUATOR_LAG_S[backend])
-    print(f"{backend}: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce errors "
-          f"{', '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}; closed form predicts "
-          f"{', '.join(f'{e:.4f}' for e in predicted)}); graph up in {up:.1f} s, "
-          f"{time.monotonic() - start:.1f} s in all")
+    print(
+        f"{backend}: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce errors "
+        f"{', '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}; closed form predicts "
+        f"{', '.join(f'{e:.4f}' for e in predicted)}); graph up in {up:.1f} s, "
+        f"{time.monotonic() - start:.1f} s in all"
+    )
     if backend == "rig":
         # After the whole run both drivers are still up and never lost their devices. (Not "no bus
         # errors": a retried transaction on a loaded machine is the driver working as designed.)

@@ -30,8 +30,9 @@ NS = "/softarm"
 STARTUP = 30.0
 
 
-def test_features_are_named_per_component(rclpy_node: Node, start_process: Callable[..., Any], ros_env: dict,
-                                          install_dir: Any) -> None:
+def test_features_are_named_per_component(
+    rclpy_node: Node, start_process: Callable[..., Any], ros_env: dict, install_dir: Any
+) -> None:
     node = rclpy_node
     exe = install_dir / "softarm_estimator" / "lib" / "softarm_estimator" / "estimator_node"
     start_process([str(exe), "--ros-args", "-p", "frequency_hz:=1.0"], ros_env, name="estimator_node")
@@ -50,12 +51,16 @@ def test_features_are_named_per_component(rclpy_node: Node, start_process: Calla
         msg.header.frame_id = "softarm_base"
         w = 2.0 * math.pi * t
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (
-            0.01 * math.cos(w), 0.02 * math.cos(w - 0.5), 0.2 + 0.003 * math.cos(w + 1.0))
+            0.01 * math.cos(w),
+            0.02 * math.cos(w - 0.5),
+            0.2 + 0.003 * math.cos(w + 1.0),
+        )
         pub.publish(msg)
         if i % 20 == 0:
             spin_until(node, lambda: True, 1.0)
-    spin_until(node, lambda: features and named and named[-1].header.stamp.sec == 101, 20.0,
-               "features of the last pose")
+    spin_until(
+        node, lambda: features and named and named[-1].header.stamp.sec == 101, 20.0, "features of the last pose"
+    )
 
     msg = features[-1]
     first, *each = msg.layout.dim
@@ -76,6 +81,7 @@ def test_features_are_named_per_component(rclpy_node: Node, start_process: Calla
     assert last.header.frame_id == "softarm_base"
     twin = by_stamp[round(values["stamp"], 6)]
     np.testing.assert_array_equal([values[k] for k in FEATURES_NAMES], twin.data)
-    np.testing.assert_allclose([values["amplitude_x"], values["amplitude_y"], values["amplitude_z"]],
-                               [0.01, 0.02, 0.003], rtol=1e-3)
+    np.testing.assert_allclose(
+        [values["amplitude_x"], values["amplitude_y"], values["amplitude_z"]], [0.01, 0.02, 0.003], rtol=1e-3
+    )
     assert values["phase_yx"] == pytest.approx(-0.5, abs=1e-3)

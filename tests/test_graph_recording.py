@@ -50,8 +50,12 @@ except ImportError as exc:  # not a skip: these tests must run wherever the work
 
 STARTUP = 60.0  # s: several rclpy processes starting on a loaded 2-core machine
 FREQUENCY = 1.0
-TOPICS = {"tracker/pose": PoseStamped, "estimator/features": Float64MultiArray, "cpg/command": JointState,
-          "cpg/params": Float64MultiArray}
+TOPICS = {
+    "tracker/pose": PoseStamped,
+    "estimator/features": Float64MultiArray,
+    "cpg/command": JointState,
+    "cpg/params": Float64MultiArray,
+}
 MOVING = 5e-4  # m: features with every amplitude above this have well-defined phases
 # Steady features of one action on two clocks: a quarter of docs/DESIGN.md §6's estimator agreement bounds
 # (2 % + 0.2 mm, 2°); the kinematic simulator has no noise, they agree to ~1e-5 in practice.
@@ -62,8 +66,24 @@ REL_TOL, ABS_TOL, PHASE_TOL = 0.005, 5e-5, math.radians(0.5)
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small policy (the graph, not its accuracy, is under test here): ~5 s of CPU."""
     out = tmp_path_factory.mktemp("policy")
-    assert cli.main(["--quick", "--epochs", "1", "--workspace-size", "300", "--seed", "2", "--out", str(out),
-                     "--no-plots", "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "--quick",
+                "--epochs",
+                "1",
+                "--workspace-size",
+                "300",
+                "--seed",
+                "2",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -73,8 +93,12 @@ def held_out_targets(trained: Path) -> np.ndarray:
         return ws["features"][ws["test"][:2]]
 
 
-def start_graph(procs: helpers.ProcessManager, env: dict[str, str], config: RigConfig,
-                before_learner: Callable[[], None] = lambda: None) -> dict[str, Any]:
+def start_graph(
+    procs: helpers.ProcessManager,
+    env: dict[str, str],
+    config: RigConfig,
+    before_learner: Callable[[], None] = lambda: None,
+) -> dict[str, Any]:
     """Start the rig's nodes; the learner last, once the others have started (see Rig.start_nodes)."""
     started: dict[str, Any] = {}
 
@@ -98,8 +122,9 @@ def start_graph(procs: helpers.ProcessManager, env: dict[str, str], config: RigC
 
 def set_target(node: Any, target: np.ndarray, timeout: float = 60.0) -> Any:
     ax, ay, az, pyx, pzx = (float(v) for v in target)
-    req = SetTarget.Request(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx,
-                            mode="reproduce", wait=True)
+    req = SetTarget.Request(
+        amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx, mode="reproduce", wait=True
+    )
     return helpers.call_service(node, SetTarget, f"{NAMESPACE}/learner/set_target", req, timeout)
 
 
@@ -140,14 +165,16 @@ def realtime(trained: Path, env: dict[str, str], tmp_path_factory: pytest.TempPa
     base = tmp_path_factory.mktemp("realtime")
     procs = helpers.ProcessManager(base)
     # One features message per pose, so that every message has one pose it belongs to.
-    config = RigConfig(time_scale=0.0, policy_file=trained / "policy.npz", estimator_rate_hz=0.0,
-                       frequency_hz=FREQUENCY)
+    config = RigConfig(
+        time_scale=0.0, policy_file=trained / "policy.npz", estimator_rate_hz=0.0, frequency_hz=FREQUENCY
+    )
     bag = base / "bag"
     warm, target = held_out_targets(trained)
     rclpy.init()
     node = rclpy.create_node("softarm_recorder_test")
     recorder = None
     try:
+
         def record() -> None:
             # Before the learner starts, so the learner's cpg/params writer meets a recorder that exists.
             nonlocal recorder
@@ -156,17 +183,25 @@ def realtime(trained: Path, env: dict[str, str], tmp_path_factory: pytest.TempPa
         start_graph(procs, env, config, record)
         assert recorder is not None
         counts = recorder.counts
-        helpers.spin_until(node, lambda: not graph_missing(node, config) and counts[f"{NAMESPACE}/tracker/pose"] > 100
-                           and counts[f"{NAMESPACE}/estimator/features"] > 0, STARTUP,
-                           lambda: f"the graph (missing {graph_missing(node, config)}, counts {counts})")
+        helpers.spin_until(
+            node,
+            lambda: (
+                not graph_missing(node, config)
+                and counts[f"{NAMESPACE}/tracker/pose"] > 100
+                and counts[f"{NAMESPACE}/estimator/features"] > 0
+            ),
+            STARTUP,
+            lambda: f"the graph (missing {graph_missing(node, config)}, counts {counts})",
+        )
         print(f"real time: warm-up took {warm_up(node, warm)} reproduce request(s)")
         response = set_target(node, target)
         assert response.success, response.message
         # 1.5 more periods of the applied action (stamps are the wall-clock ROS time here).
         until = time.time() + 1.5 / FREQUENCY
         last: list[np.ndarray] = []
-        sub = node.create_subscription(Float64MultiArray, f"{NAMESPACE}/estimator/features",
-                                       lambda m: last.append(np.array(m.data)), 100)
+        sub = node.create_subscription(
+            Float64MultiArray, f"{NAMESPACE}/estimator/features", lambda m: last.append(np.array(m.data)), 100
+        )
         helpers.spin_until(node, lambda: time.time() > until and last, 30.0, "1.5 periods after the response")
         node.destroy_subscription(sub)
     finally:
@@ -215,8 +250,10 @@ def test_features_recomputed_from_recorded_poses_equal_the_published(realtime: R
     moving = moving[moving[:, 6] <= t[-1]]
     assert len(moving) > 150, f"only {len(moving)} features messages of a moving arm recorded"
     match = match_published(moving, t, offline, amp_tol=1e-9, phase_tol=1e-7)
-    print(f"{len(moving)} features messages of the moving arm, {len(t)} poses: largest difference to the "
-          f"offline lock-in {match.max_amplitude_error:.2e} m, {match.max_phase_error:.2e} rad")
+    print(
+        f"{len(moving)} features messages of the moving arm, {len(t)} poses: largest difference to the "
+        f"offline lock-in {match.max_amplitude_error:.2e} m, {match.max_phase_error:.2e} rad"
+    )
     assert np.all(match.pose_index >= 0), "features stamped with a pose that is not in the recording"
     bad = np.flatnonzero(~match.close)
     assert bad.size == 0, f"{bad.size} published features differ from the offline ones, e.g. {moving[bad[:3]]}"
@@ -234,24 +271,34 @@ def assert_features_agree(a: np.ndarray, b: np.ndarray, what: str) -> None:
     amp_tol = REL_TOL * np.abs(b[:3]) + ABS_TOL
     phase = np.abs(np.angle(np.exp(1j * (a[3:5] - b[3:5]))))
     assert np.all(np.abs(a[:3] - b[:3]) <= amp_tol) and np.all(phase <= PHASE_TOL), (
-        f"{what}: {a.tolist()} vs {b.tolist()}")
+        f"{what}: {a.tolist()} vs {b.tolist()}"
+    )
 
 
-def test_sim_time_runs_faster_with_the_same_features(realtime: RealTimeRun, trained: Path, env: dict[str, str],
-                                                      rclpy_node: Any, process_manager: helpers.ProcessManager
-                                                      ) -> None:
+def test_sim_time_runs_faster_with_the_same_features(
+    realtime: RealTimeRun, trained: Path, env: dict[str, str], rclpy_node: Any, process_manager: helpers.ProcessManager
+) -> None:
     node = rclpy_node
     config = RigConfig(time_scale=10.0, policy_file=trained / "policy.npz", frequency_hz=FREQUENCY)
     start_graph(process_manager, env, config)
     node.set_parameters([Parameter("use_sim_time", value=True)])  # its clock now follows /clock
     features: list[np.ndarray] = []
-    node.create_subscription(Float64MultiArray, f"{NAMESPACE}/estimator/features",
-                             lambda m: features.append(np.array(m.data)), 100)
+    node.create_subscription(
+        Float64MultiArray, f"{NAMESPACE}/estimator/features", lambda m: features.append(np.array(m.data)), 100
+    )
     clock: list[float] = []
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec),
-                             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-    helpers.spin_until(node, lambda: not graph_missing(node, config) and clock and features, STARTUP,
-                       lambda: f"the sim-time graph (missing {graph_missing(node, config)})")
+    node.create_subscription(
+        Clock,
+        "/clock",
+        lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec),
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+    )
+    helpers.spin_until(
+        node,
+        lambda: not graph_missing(node, config) and clock and features,
+        STARTUP,
+        lambda: f"the sim-time graph (missing {graph_missing(node, config)})",
+    )
     print(f"sim time: warm-up took {warm_up(node, held_out_targets(trained)[0])} reproduce request(s)")
 
     def sim_now() -> float:
@@ -277,8 +324,10 @@ def test_sim_time_runs_faster_with_the_same_features(realtime: RealTimeRun, trai
     np.testing.assert_array_equal(response.cpg_params, realtime.response.cpg_params)
     steady = features[-1][:5]
     exact = steady_features(np.array(response.cpg_params), CPGConfig(FREQUENCY), ModuleGeometry())
-    print(f"steady features sim time {np.round(steady, 5).tolist()}, real time "
-          f"{np.round(realtime.steady, 5).tolist()}, exact {np.round(exact, 5).tolist()}")
+    print(
+        f"steady features sim time {np.round(steady, 5).tolist()}, real time "
+        f"{np.round(realtime.steady, 5).tolist()}, exact {np.round(exact, 5).tolist()}"
+    )
     assert_features_agree(steady, realtime.steady, "sim time vs real time")
     assert_features_agree(steady, exact, "sim time vs the exact steady state")
     assert_features_agree(realtime.steady, exact, "real time vs the exact steady state")

@@ -31,9 +31,13 @@ TIME_SCALE = 5.0
 # offsets, a 50 ms lag and a tracker frame turned and shifted; a tracker with 80 Hz, 20 ms latency
 # and 0.3 mm of white noise.
 HIDDEN = {
-    "module_rest_length": [0.275], "module_actuator_radius": [0.045], "module_bias": [0.015],
-    "tendon_gains": [1.0, 0.9, 1.05], "tendon_offsets": [0.001, -0.0005, 0.0],
-    "tracker_translation": [0.05, -0.02, 0.3], "tracker_rpy_deg": [5.0, -3.0, 30.0],
+    "module_rest_length": [0.275],
+    "module_actuator_radius": [0.045],
+    "module_bias": [0.015],
+    "tendon_gains": [1.0, 0.9, 1.05],
+    "tendon_offsets": [0.001, -0.0005, 0.0],
+    "tracker_translation": [0.05, -0.02, 0.3],
+    "tracker_rpy_deg": [5.0, -3.0, 30.0],
 }
 TRACKER = {"actuator_lag_s": 0.05, "latency_s": 0.02, "tracker_rate_hz": 80.0, "noise_std_m": 0.0003}
 
@@ -51,8 +55,16 @@ def exe(install: Path, package: str, name: str) -> str:
 
 def sim_node(install: Path, **params: Any) -> list[str]:
     """sim_node owning sim time (lock-step with cpg/command) with ``params``."""
-    cmd = [exe(install, "softarm_sim", "sim_node"), "--ros-args", "-p", "publish_clock:=true",
-           "-p", f"time_scale:={TIME_SCALE}", "-p", "seed:=0"]
+    cmd = [
+        exe(install, "softarm_sim", "sim_node"),
+        "--ros-args",
+        "-p",
+        "publish_clock:=true",
+        "-p",
+        f"time_scale:={TIME_SCALE}",
+        "-p",
+        "seed:=0",
+    ]
     for k, v in params.items():
         cmd += ["-p", f"{k}:={_value(v)}"]
     return cmd
@@ -63,19 +75,24 @@ def live(install: Path, out: Path, *args: str) -> list[str]:
 
 
 def finish(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], timeout: float) -> tuple[int, str]:
-    helpers.wait_for(lambda: proc.poll() is not None, timeout,
-                     message=lambda: "softarm-identify live to end:\n" + procs.output(proc))
+    helpers.wait_for(
+        lambda: proc.poll() is not None, timeout, message=lambda: "softarm-identify live to end:\n" + procs.output(proc)
+    )
     return proc.returncode, procs.output(proc)
 
 
 def wait_line(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], text: str) -> None:
-    helpers.wait_for(lambda: text in procs.output(proc) or proc.poll() is not None, STARTUP,
-                     message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc))
+    helpers.wait_for(
+        lambda: text in procs.output(proc) or proc.poll() is not None,
+        STARTUP,
+        message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc),
+    )
     assert proc.poll() is None, procs.output(proc)
 
 
-def test_live_run_recovers_the_hidden_arm(install_dir: Path, process_manager: helpers.ProcessManager,
-                                          ros_env: dict, rclpy_node: Any, tmp_path: Path) -> None:
+def test_live_run_recovers_the_hidden_arm(
+    install_dir: Path, process_manager: helpers.ProcessManager, ros_env: dict, rclpy_node: Any, tmp_path: Path
+) -> None:
     procs = process_manager
     sim = procs.start(sim_node(install_dir, **HIDDEN, **TRACKER), ros_env, name="sim_node")
     wait_line(procs, sim, "sim_node:")
@@ -107,26 +124,30 @@ def test_live_run_recovers_the_hidden_arm(install_dir: Path, process_manager: he
     np.testing.assert_allclose(joints[-1], [0.0, 0.0, 0.0], atol=1e-9)
 
 
-def test_live_refuses_while_cpg_node_publishes(install_dir: Path, process_manager: helpers.ProcessManager,
-                                               ros_env: dict, tmp_path: Path) -> None:
+def test_live_refuses_while_cpg_node_publishes(
+    install_dir: Path, process_manager: helpers.ProcessManager, ros_env: dict, tmp_path: Path
+) -> None:
     procs = process_manager
     cpg = procs.start([exe(install_dir, "softarm_cpg", "cpg_node")], ros_env, name="cpg_node")
     wait_line(procs, cpg, "cpg_node:")
     out = tmp_path / "identified.yaml"
-    p = subprocess.run(live(install_dir, out, "--duration", "10"), env=ros_env, capture_output=True, text=True,
-                       timeout=STARTUP)
+    p = subprocess.run(
+        live(install_dir, out, "--duration", "10"), env=ros_env, capture_output=True, text=True, timeout=STARTUP
+    )
     assert p.returncode == 1, p.stdout + p.stderr
     assert f"{NS}/cpg/command has another publisher ({NS}/cpg_node): stop cpg_node" in p.stderr, p.stderr
     assert "nothing written" in p.stderr and not out.exists()
 
 
-def test_live_bad_input_exits_1_and_writes_nothing(install_dir: Path, process_manager: helpers.ProcessManager,
-                                                   ros_env: dict, tmp_path: Path) -> None:
+def test_live_bad_input_exits_1_and_writes_nothing(
+    install_dir: Path, process_manager: helpers.ProcessManager, ros_env: dict, tmp_path: Path
+) -> None:
     out = tmp_path / "identified.yaml"
 
     def run(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(live(install_dir, out, *args), env=ros_env, capture_output=True, text=True,
-                              timeout=STARTUP)
+        return subprocess.run(
+            live(install_dir, out, *args), env=ros_env, capture_output=True, text=True, timeout=STARTUP
+        )
 
     p = run("--duration", "61")  # refused before any ROS
     assert p.returncode == 1 and "excitation duration must lie in [5, 60] s" in p.stderr, p.stderr
@@ -144,8 +165,9 @@ def test_live_bad_input_exits_1_and_writes_nothing(install_dir: Path, process_ma
     assert not list(tmp_path.glob("*.yaml*")) and not list(tmp_path.glob(".identified*"))
 
 
-def test_ctrl_c_stops_the_excitation_and_writes_nothing(install_dir: Path, process_manager: helpers.ProcessManager,
-                                                        ros_env: dict, tmp_path: Path) -> None:
+def test_ctrl_c_stops_the_excitation_and_writes_nothing(
+    install_dir: Path, process_manager: helpers.ProcessManager, ros_env: dict, tmp_path: Path
+) -> None:
     procs = process_manager
     sim = procs.start(sim_node(install_dir), ros_env, name="sim_node")
     wait_line(procs, sim, "sim_node:")

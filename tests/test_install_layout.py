@@ -96,9 +96,25 @@ def test_colcon_test_runs_the_package_tests_with_pytest(install_dir: Path, ros_e
     own = {p.name for p in (helpers.REPO_ROOT / pkg / "test").glob("test_*.py")}
     assert own, f"{pkg}/test has no tests"
     results = tmp_path / "results"
-    proc = subprocess.run(["colcon", "--log-base", str(tmp_path / "log"), "test", "--packages-select", pkg,
-                           "--test-result-base", str(results), "--event-handlers", "console_direct-"],
-                          cwd=helpers.WS_DIR, env=ros_env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            "colcon",
+            "--log-base",
+            str(tmp_path / "log"),
+            "test",
+            "--packages-select",
+            pkg,
+            "--test-result-base",
+            str(results),
+            "--event-handlers",
+            "console_direct-",
+        ],
+        cwd=helpers.WS_DIR,
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     reports = list(results.rglob("pytest.xml"))
     assert reports, f"colcon test wrote no pytest report (unittest ran instead?):\n{proc.stdout}{proc.stderr}"
@@ -112,21 +128,15 @@ def test_colcon_test_runs_the_package_tests_with_pytest(install_dir: Path, ros_e
 
 
 @pytest.mark.parametrize("pkg", sorted(PACKAGES))
-def test_package_registered_in_ament_index(
-    pkg: str, install_dir: Path, ros_env: dict
-) -> None:
+def test_package_registered_in_ament_index(pkg: str, install_dir: Path, ros_env: dict) -> None:
     prefix = install_dir / pkg
     marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg
     assert marker.exists(), f"{pkg} is not in the ament index: {marker} missing"
-    assert (prefix / "share" / pkg / "package.xml").is_file(), (
-        f"share/{pkg}/package.xml missing"
-    )
+    assert (prefix / "share" / pkg / "package.xml").is_file(), f"share/{pkg}/package.xml missing"
     # what `ros2 run` does first: find the package's prefix through AMENT_PREFIX_PATH
     from ament_index_python.packages import get_package_prefix
 
-    with mock.patch.dict(
-        os.environ, {"AMENT_PREFIX_PATH": ros_env["AMENT_PREFIX_PATH"]}
-    ):
+    with mock.patch.dict(os.environ, {"AMENT_PREFIX_PATH": ros_env["AMENT_PREFIX_PATH"]}):
         assert Path(get_package_prefix(pkg)).resolve() == prefix.resolve()
 
 
@@ -138,16 +148,12 @@ def test_console_scripts_installed_for_ros2_run(pkg: str, install_dir: Path) -> 
     for exe, target in console_scripts(PACKAGES[pkg]).items():
         path = install_dir / pkg / "lib" / pkg / exe
         if not path.is_file():
-            problems.append(
-                f"{exe}: {path} missing (setup.cfg script_dir = $base/lib/{pkg}?)"
-            )
+            problems.append(f"{exe}: {path} missing (setup.cfg script_dir = $base/lib/{pkg}?)")
             continue
         if not os.access(path, os.X_OK):
             problems.append(f"{exe}: {path} is not executable")
         first = path.read_bytes().split(b"\n", 1)[0].decode(errors="replace")
-        interpreter = (
-            first[2:].split()[0] if first.startswith("#!") and first[2:].split() else ""
-        )
+        interpreter = first[2:].split()[0] if first.startswith("#!") and first[2:].split() else ""
         if not os.access(interpreter, os.X_OK):
             problems.append(f"{exe}: bad interpreter line {first!r}")
         module, _, attr = target.partition(":")
@@ -255,9 +261,7 @@ def test_set_target_fields_match_spec(install_dir: Path) -> None:
 def test_activation_commands_make_set_target_importable(install_dir: Path) -> None:
     """The documented activation works from a bare environment."""
     if not (helpers.VENV_DIR / "bin" / "activate").is_file():
-        pytest.skip(
-            "no .venv (e.g. the rig, with apt's ROS 2): the venv activation does not apply"
-        )
+        pytest.skip("no .venv (e.g. the rig, with apt's ROS 2): the venv activation does not apply")
     env = {"HOME": os.environ.get("HOME", "/tmp"), "PATH": "/usr/bin:/bin"}
     env.update(helpers.dds_isolation_env())
     cmd = (
@@ -289,9 +293,7 @@ def test_set_target_round_trip_in_process(rclpy_node: Any) -> None:
     executor.add_node(server)
     executor.add_node(rclpy_node)
     try:
-        resp = helpers.call_service(
-            rclpy_node, SetTarget, name, _request(), timeout=30, spinner=executor
-        )
+        resp = helpers.call_service(rclpy_node, SetTarget, name, _request(), timeout=30, spinner=executor)
         _check_echo(resp)
     finally:
         executor.shutdown()
@@ -331,9 +333,7 @@ def test_dds_isolation_applied(ros_env: dict) -> None:
 def test_wait_for_returns_value_and_times_out_clearly() -> None:
     calls = iter([0, 0, 42])
     assert helpers.wait_for(lambda: next(calls), timeout=5, interval=0.001) == 42
-    with pytest.raises(
-        helpers.WaitTimeout, match=r"after 0.05 s waiting for: the moon"
-    ):
+    with pytest.raises(helpers.WaitTimeout, match=r"after 0.05 s waiting for: the moon"):
         helpers.wait_for(lambda: False, timeout=0.05, interval=0.01, message="the moon")
 
 

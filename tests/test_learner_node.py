@@ -40,8 +40,11 @@ try:
 
     from softarm_interfaces.srv import SetTarget
 except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
-    pytest.fail(f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
-                "source .venv/bin/activate && source ros_ws/install/setup.bash)", pytrace=False)
+    pytest.fail(
+        f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
+        "source .venv/bin/activate && source ros_ws/install/setup.bash)",
+        pytrace=False,
+    )
 
 NS = "/softarm"
 STARTUP = 30.0  # s, generous: rclpy start-up of several processes on a loaded 2-core machine
@@ -62,8 +65,18 @@ def executable(install: Path, package: str, name: str) -> Path:
 def trained(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: dict[str, str]) -> Path:
     """A policy from the batch experiment (the console script), with its workspace."""
     out = tmp_path_factory.mktemp("experiment")
-    cmd = [str(executable(install_dir, "softarm_learner", "softarm-experiment")), "--quick", "--epochs", "2",
-           "--out", str(out), "--no-plots", "--no-progress", "--seed", "3"]
+    cmd = [
+        str(executable(install_dir, "softarm_learner", "softarm-experiment")),
+        "--quick",
+        "--epochs",
+        "2",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--no-progress",
+        "--seed",
+        "3",
+    ]
     run = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
     return out
@@ -127,11 +140,21 @@ class Probe:
         rclpy.try_shutdown()
 
 
-def target_request(target: np.ndarray, mode: str = "", *, wait: bool = True, max_iterations: int = 0,
-                   tolerance: float = 0.0) -> SetTarget.Request:
+def target_request(
+    target: np.ndarray, mode: str = "", *, wait: bool = True, max_iterations: int = 0, tolerance: float = 0.0
+) -> SetTarget.Request:
     ax, ay, az, pyx, pzx = (float(v) for v in target)
-    return SetTarget.Request(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx,
-                             mode=mode, max_iterations=max_iterations, tolerance=tolerance, wait=wait)
+    return SetTarget.Request(
+        amplitude_x=ax,
+        amplitude_y=ay,
+        amplitude_z=az,
+        phase_yx=pyx,
+        phase_zx=pzx,
+        mode=mode,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        wait=wait,
+    )
 
 
 def request_id(message: str) -> int:
@@ -153,16 +176,27 @@ def graph(procs: helpers.ProcessManager, install_dir: Path, env: dict[str, str],
     """sim + cpg + estimator on sim time; returns once CPG commands move the simulated arm."""
     sim_args = ["-p", "publish_clock:=true", "-p", f"time_scale:={TIME_SCALE}"]
     procs.start([str(executable(install_dir, "softarm_sim", "sim_node")), "--ros-args", *sim_args], env)
-    procs.start([str(executable(install_dir, "softarm_cpg", "cpg_node")), "--ros-args",
-                 "-p", "use_sim_time:=true"], env)
-    procs.start([str(executable(install_dir, "softarm_estimator", "estimator_node")), "--ros-args",
-                 "-p", "use_sim_time:=true", "-p", "publish_rate_hz:=20.0"], env)
+    procs.start(
+        [str(executable(install_dir, "softarm_cpg", "cpg_node")), "--ros-args", "-p", "use_sim_time:=true"], env
+    )
+    procs.start(
+        [
+            str(executable(install_dir, "softarm_estimator", "estimator_node")),
+            "--ros-args",
+            "-p",
+            "use_sim_time:=true",
+            "-p",
+            "publish_rate_hz:=20.0",
+        ],
+        env,
+    )
     # A volatile message is lost until the CPG's subscription has matched, so wait for it; then
     # check that the commands of a test action really reach the arm (tendons leave zero).
     pub = probe.node.create_publisher(Float64MultiArray, f"{NS}/cpg/params", 10)
     tendons: list[float] = []
-    sub = probe.node.create_subscription(JointState, f"{NS}/joint_states",
-                                         lambda m: tendons.append(max(m.position, default=0.0)), 10)
+    sub = probe.node.create_subscription(
+        JointState, f"{NS}/joint_states", lambda m: tendons.append(max(m.position, default=0.0)), 10
+    )
     probe.spin_until(lambda: pub.get_subscription_count() > 0, STARTUP, "cpg_node subscribing to cpg/params")
     msg = Float64MultiArray(data=[0.01, 0.01, 0.01, math.radians(120), math.radians(240)])
     msg.layout.dim = [MultiArrayDimension(label="A1,A2,A3,phi21,phi31", size=5, stride=5)]
@@ -182,13 +216,25 @@ def start_learner(procs: helpers.ProcessManager, install_dir: Path, env: dict[st
     assert yaml.is_file()
 
     def start(**params: object):
-        args = ["--ros-args", "--params-file", str(yaml), "-p", "use_sim_time:=true", "-p", "seed:=1",
-                "-p", f"settle_time_s:={SETTLE_S}"]
+        args = [
+            "--ros-args",
+            "--params-file",
+            str(yaml),
+            "-p",
+            "use_sim_time:=true",
+            "-p",
+            "seed:=1",
+            "-p",
+            f"settle_time_s:={SETTLE_S}",
+        ]
         for k, v in params.items():
             args += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
         proc = procs.start([str(executable(install_dir, "softarm_learner", "learner_node")), *args], env)
-        helpers.wait_for(lambda: "learner_node ready" in procs.output(proc) or proc.poll() is not None, STARTUP,
-                         message=lambda: "learner_node start-up:\n" + procs.output(proc))
+        helpers.wait_for(
+            lambda: "learner_node ready" in procs.output(proc) or proc.poll() is not None,
+            STARTUP,
+            message=lambda: "learner_node start-up:\n" + procs.output(proc),
+        )
         assert proc.poll() is None, procs.output(proc)
         return proc
 
@@ -196,8 +242,14 @@ def start_learner(procs: helpers.ProcessManager, install_dir: Path, env: dict[st
 
 
 @pytest.fixture(scope="class")
-def learner(graph: None, start_learner: LearnerFactory, procs: helpers.ProcessManager, trained: Path,
-            tmp_path_factory: pytest.TempPathFactory, probe: Probe) -> Iterator[object]:
+def learner(
+    graph: None,
+    start_learner: LearnerFactory,
+    procs: helpers.ProcessManager,
+    trained: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    probe: Probe,
+) -> Iterator[object]:
     """The shared learner on the trained policy (its saves go to a scratch file); stopped after
     its class, because two learners would fight over cpg/params."""
     scratch = tmp_path_factory.mktemp("shared") / "policy.npz"
@@ -207,8 +259,9 @@ def learner(graph: None, start_learner: LearnerFactory, procs: helpers.ProcessMa
 
 
 @pytest.fixture
-def own_learner(graph: None, start_learner: LearnerFactory, procs: helpers.ProcessManager,
-                probe: Probe) -> Iterator[LearnerFactory]:
+def own_learner(
+    graph: None, start_learner: LearnerFactory, procs: helpers.ProcessManager, probe: Probe
+) -> Iterator[LearnerFactory]:
     """start_learner for one test; what it started is stopped at the end of the test."""
     started = []
 
@@ -230,11 +283,13 @@ def held_out(workspace: dict[str, np.ndarray], n: int) -> np.ndarray:
 
 # ================================================================== the shared learner
 
+
 class TestSharedLearner:
     """reproduce, refusals, progress and pre-emption on one learner process."""
 
-    def test_reproduce_held_out_targets_through_the_graph(self, learner, probe: Probe, procs: helpers.ProcessManager,
-                                                          trained: Path, workspace: dict[str, np.ndarray]) -> None:
+    def test_reproduce_held_out_targets_through_the_graph(
+        self, learner, probe: Probe, procs: helpers.ProcessManager, trained: Path, workspace: dict[str, np.ndarray]
+    ) -> None:
         policy = Policy.load(trained / "policy.npz")
         targets = held_out(workspace, 12)
         errors, walls = [], []
@@ -249,25 +304,36 @@ class TestSharedLearner:
             assert np.all(np.isfinite(resp.achieved))
             assert resp.error == pytest.approx(float(error(t, np.array(resp.achieved), policy.amplitude_ranges)))
             errors.append(resp.error)
-        print(f"reproduce: mean error {np.mean(errors):.4f} over {len(errors)} held-out targets, "
-              f"wall per request median {np.median(walls):.2f} s (max {max(walls):.2f} s)")
+        print(
+            f"reproduce: mean error {np.mean(errors):.4f} over {len(errors)} held-out targets, "
+            f"wall per request median {np.median(walls):.2f} s (max {max(walls):.2f} s)"
+        )
         assert np.mean(errors) <= 0.15, errors
         # The settle wait is SETTLE_S of sim time, then one period of lock-in data: waits on the wall
         # clock could not answer in less than both in wall time; waits that follow /clock do, even
         # when a loaded machine runs sim time only a few times faster than real time.
         assert np.median(walls) < SETTLE_S + 1.0 / FREQUENCY_HZ, walls
 
-    @pytest.mark.parametrize(("overrides", "reason"), [
-        ({"amplitude_x": math.nan}, "finite"),
-        ({"phase_zx": math.inf}, "finite"),
-        ({"amplitude_y": -0.002}, ">= 0"),
-        ({"amplitude_z": 5.0}, "absurd"),
-        ({"amplitude_x": 0.5}, "outside what the policy knows"),
-        ({"mode": "dance"}, "unknown mode"),
-    ])
-    def test_refusals_and_the_node_keeps_serving(self, learner, probe: Probe, procs: helpers.ProcessManager,
-                                                 workspace: dict[str, np.ndarray], overrides: dict,
-                                                 reason: str) -> None:
+    @pytest.mark.parametrize(
+        ("overrides", "reason"),
+        [
+            ({"amplitude_x": math.nan}, "finite"),
+            ({"phase_zx": math.inf}, "finite"),
+            ({"amplitude_y": -0.002}, ">= 0"),
+            ({"amplitude_z": 5.0}, "absurd"),
+            ({"amplitude_x": 0.5}, "outside what the policy knows"),
+            ({"mode": "dance"}, "unknown mode"),
+        ],
+    )
+    def test_refusals_and_the_node_keeps_serving(
+        self,
+        learner,
+        probe: Probe,
+        procs: helpers.ProcessManager,
+        workspace: dict[str, np.ndarray],
+        overrides: dict,
+        reason: str,
+    ) -> None:
         t = held_out(workspace, 1)[0]
         req = target_request(t)
         for k, v in overrides.items():
@@ -279,8 +345,9 @@ class TestSharedLearner:
         again = probe.set_target(t)
         assert again.success, again.message
 
-    def test_wait_false_returns_at_once_and_progress_appears(self, learner, probe: Probe,
-                                                             workspace: dict[str, np.ndarray]) -> None:
+    def test_wait_false_returns_at_once_and_progress_appears(
+        self, learner, probe: Probe, workspace: dict[str, np.ndarray]
+    ) -> None:
         t = held_out(workspace, 2)[1]
         start = time.monotonic()
         resp = probe.set_target(t, "learn", wait=False, max_iterations=3, tolerance=1e-6)
@@ -289,7 +356,8 @@ class TestSharedLearner:
         assert resp.iterations == 0
         rid = request_id(resp.message)
         done = probe.spin_until(
-            lambda: [p for p in probe.progress_of(rid) if p["state"] in FINAL], 60.0, f"request #{rid} to finish")
+            lambda: [p for p in probe.progress_of(rid) if p["state"] in FINAL], 60.0, f"request #{rid} to finish"
+        )
         final = done[-1]
         print(f"wait=false answered in {answered:.3f} s; 3 learn iterations took {time.monotonic() - start:.2f} s")
         assert final["state"] == "budget exhausted" and final["iteration"] == "3", final
@@ -299,15 +367,19 @@ class TestSharedLearner:
             assert key in final
         assert final["mode"] == "learn" and math.isfinite(float(final["error"])) and float(final["sigma"]) > 0
 
-    def test_a_second_request_preempts_the_first(self, learner, probe: Probe,
-                                                 workspace: dict[str, np.ndarray]) -> None:
+    def test_a_second_request_preempts_the_first(self, learner, probe: Probe, workspace: dict[str, np.ndarray]) -> None:
         first_target, second_target = held_out(workspace, 4)[2:4]
         # A long learn request waiting for its result: its service call blocks in the learner...
-        first = probe.call_async(SetTarget, f"{NS}/learner/set_target",
-                                 target_request(first_target, "learn", max_iterations=100000, tolerance=1e-9))
+        first = probe.call_async(
+            SetTarget,
+            f"{NS}/learner/set_target",
+            target_request(first_target, "learn", max_iterations=100000, tolerance=1e-9),
+        )
         running = probe.spin_until(
             lambda: [p for p in probe.progress if p.get("max_iterations") == "100000" and p["iteration"] == "1"],
-            60.0, "the long request to run an iteration")
+            60.0,
+            "the long request to run an iteration",
+        )
         rid = int(running[0]["request"])
         # ... and a second request still gets through and takes over.
         start = time.monotonic()
@@ -320,9 +392,9 @@ class TestSharedLearner:
         assert old.iterations >= 1
         assert probe.spin_until(lambda: any(p["state"] == "pre-empted" for p in probe.progress_of(rid)), 5.0)
 
-
-    def test_a_graph_that_never_settles_fails_the_request_not_the_node(self, learner, probe: Probe,
-                                                                        workspace: dict[str, np.ndarray]) -> None:
+    def test_a_graph_that_never_settles_fails_the_request_not_the_node(
+        self, learner, probe: Probe, workspace: dict[str, np.ndarray]
+    ) -> None:
         # Parameters are read per request: a dead time far beyond the wall-clock safety net.
         set_params(probe, settle_time_s=600.0, iteration_timeout_s=1.0)
         t = held_out(workspace, 1)[0]
@@ -330,27 +402,34 @@ class TestSharedLearner:
             start = time.monotonic()
             resp = probe.set_target(t)
             assert time.monotonic() - start < 10.0
-            assert not resp.success and resp.message.startswith("failed") and "within 1 s" in resp.message, \
-                resp.message
+            assert not resp.success and resp.message.startswith("failed") and "within 1 s" in resp.message, resp.message
         finally:
             set_params(probe, settle_time_s=SETTLE_S, iteration_timeout_s=30.0)
         assert probe.set_target(t).success
 
 
 def set_params(probe: Probe, **values: float) -> None:
-    req = SetParameters.Request(parameters=[
-        Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
-        for k, v in values.items()])
+    req = SetParameters.Request(
+        parameters=[
+            Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
+            for k, v in values.items()
+        ]
+    )
     resp = probe.call(SetParameters, f"{NS}/learner_node/set_parameters", req)
     assert all(r.successful for r in resp.results), [r.reason for r in resp.results]
 
 
 # ================================================================== learning and saving
 
-def test_learn_improves_a_poor_target_and_policies_are_saved(own_learner: LearnerFactory, trained: Path,
-                                                             tmp_path: Path, probe: Probe,
-                                                             procs: helpers.ProcessManager,
-                                                             workspace: dict[str, np.ndarray]) -> None:
+
+def test_learn_improves_a_poor_target_and_policies_are_saved(
+    own_learner: LearnerFactory,
+    trained: Path,
+    tmp_path: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     # Perturb the trained policy: every actor output halfway back to the centre of the box.
     policy = Policy.load(trained / "policy.npz")
     policy.agent.actor_weights[:] = 0.5 * policy.agent.actor_weights + 0.25
@@ -372,8 +451,10 @@ def test_learn_improves_a_poor_target_and_policies_are_saved(own_learner: Learne
     assert learned.success, learned.message + procs.output(proc)
     assert 1 <= learned.iterations <= 20
     after = probe.set_target(t)
-    print(f"learn: reproduce error {before.error:.3f} -> {after.error:.3f} after {learned.iterations} "
-          f"iterations in {learn_wall:.1f} s wall ({learned.message})")
+    print(
+        f"learn: reproduce error {before.error:.3f} -> {after.error:.3f} after {learned.iterations} "
+        f"iterations in {learn_wall:.1f} s wall ({learned.message})"
+    )
     assert after.error < 0.7 * before.error, (before.error, after.error, learned.message)
 
     resp = probe.trigger("save_policy")
@@ -392,10 +473,14 @@ def test_learn_improves_a_poor_target_and_policies_are_saved(own_learner: Learne
     assert not np.array_equal(Policy.load(saved).agent.actor_weights, loaded.agent.actor_weights)
 
 
-def test_without_a_policy_requests_are_refused_until_reload(own_learner: LearnerFactory, trained: Path,
-                                                            tmp_path: Path, probe: Probe,
-                                                            procs: helpers.ProcessManager,
-                                                            workspace: dict[str, np.ndarray]) -> None:
+def test_without_a_policy_requests_are_refused_until_reload(
+    own_learner: LearnerFactory,
+    trained: Path,
+    tmp_path: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     path = tmp_path / "later.npz"
     proc = own_learner(policy_file=path)
     t = held_out(workspace, 1)[0]

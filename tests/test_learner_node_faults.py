@@ -43,10 +43,21 @@ class Graph:
         self.cpg: subprocess.Popen[bytes] | None = None
 
     def start_cpg(self, *ros_args: str) -> subprocess.Popen[bytes]:
-        self.cpg = self.procs.start([str(executable(self.install, "softarm_cpg", "cpg_node")), "--ros-args",
-                                     "-p", "use_sim_time:=true", *ros_args], self.env)
-        helpers.wait_for(lambda: "cpg_node:" in self.procs.output(self.cpg) or self.cpg.poll() is not None,
-                         STARTUP, message=lambda: self.procs.output(self.cpg))
+        self.cpg = self.procs.start(
+            [
+                str(executable(self.install, "softarm_cpg", "cpg_node")),
+                "--ros-args",
+                "-p",
+                "use_sim_time:=true",
+                *ros_args,
+            ],
+            self.env,
+        )
+        helpers.wait_for(
+            lambda: "cpg_node:" in self.procs.output(self.cpg) or self.cpg.poll() is not None,
+            STARTUP,
+            message=lambda: self.procs.output(self.cpg),
+        )
         assert self.cpg.poll() is None, self.procs.output(self.cpg)
         return self.cpg
 
@@ -65,28 +76,49 @@ class Graph:
 @pytest.fixture(scope="module")
 def graph(procs: helpers.ProcessManager, install_dir: Path, env: dict[str, str], probe: Probe) -> Graph:
     g = Graph(procs, install_dir, env, probe)
-    procs.start([str(executable(install_dir, "softarm_sim", "sim_node")), "--ros-args",
-                 "-p", "publish_clock:=true", "-p", f"time_scale:={TIME_SCALE}"], env)
+    procs.start(
+        [
+            str(executable(install_dir, "softarm_sim", "sim_node")),
+            "--ros-args",
+            "-p",
+            "publish_clock:=true",
+            "-p",
+            f"time_scale:={TIME_SCALE}",
+        ],
+        env,
+    )
     g.start_cpg()
-    procs.start([str(executable(install_dir, "softarm_estimator", "estimator_node")), "--ros-args",
-                 "-p", "use_sim_time:=true", "-p", "publish_rate_hz:=20.0"], env)
+    procs.start(
+        [
+            str(executable(install_dir, "softarm_estimator", "estimator_node")),
+            "--ros-args",
+            "-p",
+            "use_sim_time:=true",
+            "-p",
+            "publish_rate_hz:=20.0",
+        ],
+        env,
+    )
     return g
 
 
-
-
 # --- item 1: every request of a burst is answered ------------------------------------------------
-def test_a_burst_of_30_clients_gets_30_answers(own_learner: LearnerFactory, trained: Path, probe: Probe,
-                                               procs: helpers.ProcessManager,
-                                               workspace: dict[str, np.ndarray]) -> None:
+def test_a_burst_of_30_clients_gets_30_answers(
+    own_learner: LearnerFactory,
+    trained: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     proc = own_learner(policy_file=trained / "policy.npz", save_on_shutdown=False)
     targets = held_out(workspace, 30)
     # Every client's response reader receives all 30 responses (rmw_fastrtps filters them by
     # request writer in its listener): with the default depth of 10 a starved listener lost the
     # first answers of a loaded run (10 of 30) to the later ones. A client of a burst needs the
     # server's depth too (README, Reliability).
-    clients = [probe.node.create_client(SetTarget, f"{NS}/learner/set_target", qos_profile=SERVICE_QOS)
-               for _ in targets]
+    clients = [
+        probe.node.create_client(SetTarget, f"{NS}/learner/set_target", qos_profile=SERVICE_QOS) for _ in targets
+    ]
     try:
         for c in clients:
             probe.spin_until(c.service_is_ready, STARTUP, "set_target")
@@ -96,10 +128,14 @@ def test_a_burst_of_30_clients_gets_30_answers(own_learner: LearnerFactory, trai
         for r in reqs[::2]:
             r.amplitude_z = 5.0
         futures = [c.call_async(r) for c, r in zip(clients, reqs)]
-        probe.spin_until(lambda: all(f.done() for f in futures), 120.0,
-                         lambda: f"{sum(f.done() for f in futures)} of 30 answers (none for burst members "
-                                 f"{[i for i, f in enumerate(futures) if not f.done()]})\n"
-                                 + procs.output(proc)[-3000:])
+        probe.spin_until(
+            lambda: all(f.done() for f in futures),
+            120.0,
+            lambda: (
+                f"{sum(f.done() for f in futures)} of 30 answers (none for burst members "
+                f"{[i for i, f in enumerate(futures) if not f.done()]})\n" + procs.output(proc)[-3000:]
+            ),
+        )
     finally:
         for c in clients:
             probe.node.destroy_client(c)
@@ -130,15 +166,20 @@ def _until_answered(probe: Probe, client, procs: helpers.ProcessManager, proc: s
             continue  # that answer was lost: ask again
         assert future.result().message.startswith("refused"), future.result().message
         return
-    raise AssertionError(f"no answer to a fresh set_target client in {tries} tries of {wait_s:g} s\n"
-                         + procs.output(proc)[-2000:])
+    raise AssertionError(
+        f"no answer to a fresh set_target client in {tries} tries of {wait_s:g} s\n" + procs.output(proc)[-2000:]
+    )
 
 
 # --- item 2: a corrupt policy leaves the node up ----------------------------------------------------
-def test_a_corrupt_policy_leaves_the_node_up_without_one(own_learner: LearnerFactory, trained: Path,
-                                                         tmp_path: Path, probe: Probe,
-                                                         procs: helpers.ProcessManager,
-                                                         workspace: dict[str, np.ndarray]) -> None:
+def test_a_corrupt_policy_leaves_the_node_up_without_one(
+    own_learner: LearnerFactory,
+    trained: Path,
+    tmp_path: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     good = (trained / "policy.npz").read_bytes()
     path = tmp_path / "policy.npz"
     path.write_bytes(good[: len(good) // 2])  # truncated zip
@@ -159,10 +200,14 @@ def test_a_corrupt_policy_leaves_the_node_up_without_one(own_learner: LearnerFac
 
 
 # --- item 4: the motion measured must be the action's ------------------------------------------------
-def test_a_cpg_not_connected_to_the_arm_fails_the_request(graph: Graph, own_learner: LearnerFactory,
-                                                          trained: Path, probe: Probe,
-                                                          procs: helpers.ProcessManager,
-                                                          workspace: dict[str, np.ndarray]) -> None:
+def test_a_cpg_not_connected_to_the_arm_fails_the_request(
+    graph: Graph,
+    own_learner: LearnerFactory,
+    trained: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     """cpg_node confirms every action, but its commands go nowhere: the simulator runs free with a
     still arm, which the estimator reports as settled."""
     graph.restart_cpg("-r", "cpg/command:=cpg/command_to_nowhere")
@@ -175,10 +220,14 @@ def test_a_cpg_not_connected_to_the_arm_fails_the_request(graph: Graph, own_lear
         graph.restart_cpg()
 
 
-def test_a_killed_cpg_node_fails_the_request_and_a_restarted_one_serves(graph: Graph, own_learner: LearnerFactory,
-                                                                         trained: Path, probe: Probe,
-                                                                         procs: helpers.ProcessManager,
-                                                                         workspace: dict[str, np.ndarray]) -> None:
+def test_a_killed_cpg_node_fails_the_request_and_a_restarted_one_serves(
+    graph: Graph,
+    own_learner: LearnerFactory,
+    trained: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     t = held_out(workspace, 1)[0]
     proc = own_learner(policy_file=trained / "policy.npz", iteration_timeout_s=6.0, save_on_shutdown=False)
     first = probe.set_target(t)
@@ -204,16 +253,24 @@ def _request_with_a_dead_cpg(probe: Probe, procs: helpers.ProcessManager, proc, 
     assert not resp.success and "did not confirm" in resp.message, resp.message + procs.output(proc)[-2000:]
 
 
-def test_a_cpg_restarted_mid_session_never_yields_a_still_arm_iteration(graph: Graph, own_learner: LearnerFactory,
-                                                                         trained: Path, probe: Probe,
-                                                                         procs: helpers.ProcessManager,
-                                                                         workspace: dict[str, np.ndarray]) -> None:
+def test_a_cpg_restarted_mid_session_never_yields_a_still_arm_iteration(
+    graph: Graph,
+    own_learner: LearnerFactory,
+    trained: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
     t = held_out(workspace, 3)[2]
     proc = own_learner(policy_file=trained / "policy.npz", iteration_timeout_s=6.0, save_on_shutdown=False)
-    future = probe.call_async(SetTarget, f"{NS}/learner/set_target",
-                              target_request(t, "learn", max_iterations=6, tolerance=1e-9))
-    probe.spin_until(lambda: any(p["iteration"] == "1" and p.get("state") == "running" for p in probe.progress),
-                     60.0, "the first iteration")
+    future = probe.call_async(
+        SetTarget, f"{NS}/learner/set_target", target_request(t, "learn", max_iterations=6, tolerance=1e-9)
+    )
+    probe.spin_until(
+        lambda: any(p["iteration"] == "1" and p.get("state") == "running" for p in probe.progress),
+        60.0,
+        "the first iteration",
+    )
     graph.kill_cpg()
     graph.start_cpg()  # starts from its default parameters (amplitudes 0): a still arm
     probe.spin_until(future.done, 120.0, "the learn request's answer")
@@ -224,4 +281,3 @@ def test_a_cpg_restarted_mid_session_never_yields_a_still_arm_iteration(graph: G
     assert resp.success or any(w in resp.message for w in ("cpg_node", "peak-to-peak")), resp.message
     assert proc.poll() is None
     assert math.isfinite(resp.error) or not resp.success
-

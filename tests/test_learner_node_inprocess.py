@@ -31,8 +31,11 @@ try:
     from softarm_interfaces.srv import SetTarget
     from softarm_learner.learner_node import LearnerNode
 except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
-    pytest.fail(f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
-                "source .venv/bin/activate && source ros_ws/install/setup.bash)", pytrace=False)
+    pytest.fail(
+        f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
+        "source .venv/bin/activate && source ros_ws/install/setup.bash)",
+        pytrace=False,
+    )
 
 SPACE = StateSpace((0.01, 0.01, 0.0, 2.0, -math.pi), (0.04, 0.04, 0.01, 1.0, 2 * math.pi))
 TARGET = np.array([0.03, 0.03, 0.005, 2.5, 0.3])
@@ -70,11 +73,21 @@ def make_node() -> Iterator[NodeFactory]:
     rclpy.try_shutdown()
 
 
-def target_request(mode: str = "", *, wait: bool = False, max_iterations: int = 0,
-                   target: np.ndarray = TARGET) -> SetTarget.Request:
+def target_request(
+    mode: str = "", *, wait: bool = False, max_iterations: int = 0, target: np.ndarray = TARGET
+) -> SetTarget.Request:
     ax, ay, az, pyx, pzx = (float(v) for v in target)
-    return SetTarget.Request(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx,
-                             mode=mode, max_iterations=max_iterations, tolerance=0.0, wait=wait)
+    return SetTarget.Request(
+        amplitude_x=ax,
+        amplitude_y=ay,
+        amplitude_z=az,
+        phase_yx=pyx,
+        phase_zx=pzx,
+        mode=mode,
+        max_iterations=max_iterations,
+        tolerance=0.0,
+        wait=wait,
+    )
 
 
 def call(node: LearnerNode, req: SetTarget.Request) -> SetTarget.Response:
@@ -129,8 +142,7 @@ def test_the_newest_of_simultaneous_requests_wins(make_node: NodeFactory, tmp_pa
 def test_a_budget_above_the_cap_is_capped_in_the_response(make_node: NodeFactory, tmp_path: Path) -> None:
     node = make_node(policy_file=make_policy().save(tmp_path / "policy.npz"))
     resp = call(node, target_request("learn", max_iterations=2**32 - 1))
-    assert resp.success and "max_iterations 4294967295 capped to the node's limit 1000000" in resp.message, \
-        resp.message
+    assert resp.success and "max_iterations 4294967295 capped to the node's limit 1000000" in resp.message, resp.message
     assert node._slot.current.request.max_iterations == 1_000_000
 
 
@@ -159,8 +171,9 @@ def test_started_on_a_corrupt_policy_it_runs_without_one(make_node: NodeFactory,
 
 
 # --- item 3: an update with non-finite weights fails the session and is undone ----------------
-def test_an_update_that_makes_weights_non_finite_fails_and_is_undone(make_node: NodeFactory, tmp_path: Path,
-                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_update_that_makes_weights_non_finite_fails_and_is_undone(
+    make_node: NodeFactory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path = make_policy().save(tmp_path / "policy.npz")
     node = make_node(policy_file=path)
     agent = node._policy.agent
@@ -174,6 +187,7 @@ def test_an_update_that_makes_weights_non_finite_fails_and_is_undone(make_node: 
             out = real(*args, **kwargs)
             agent.critic_weights[0] = math.inf
             return out
+
         return overflow
 
     for name in ("step", "update"):
@@ -186,8 +200,9 @@ def test_an_update_that_makes_weights_non_finite_fails_and_is_undone(make_node: 
 
 
 # --- item 7: orphaned temporaries are removed at start-up -------------------------------------
-def test_orphaned_temporaries_are_removed_at_start_up(make_node: NodeFactory, tmp_path: Path,
-                                                      capfd: pytest.CaptureFixture[str]) -> None:
+def test_orphaned_temporaries_are_removed_at_start_up(
+    make_node: NodeFactory, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
     path = make_policy().save(tmp_path / "policy.npz")
     orphans = [tmp_path / ".policy.npz.a1b2c3d4.tmp", tmp_path / ".saved.npz.zz_9y8x7.tmp"]
     other = tmp_path / ".notes.txt.a1b2c3d4.tmp"

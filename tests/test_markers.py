@@ -32,6 +32,7 @@ ACTION = np.array([0.01, 0.015, 0.02, math.radians(120.0), math.radians(240.0)])
 
 # ================================================================================ backbone()
 
+
 @pytest.mark.parametrize("modules", [1, 2, 3])
 def test_backbone_runs_from_the_base_to_the_tip(modules: int) -> None:
     layout = ArmLayout.uniform(modules)
@@ -46,7 +47,7 @@ def test_backbone_runs_from_the_base_to_the_tip(modules: int) -> None:
     # each module's end is that module's tip in the chain (the tip of the first m modules)
     for m in range(1, modules):
         sub = ArmLayout.uniform(m)
-        np.testing.assert_allclose(points[:, m * p], tip_pose(x[:, :3 * m], sub)[0], atol=1e-12)
+        np.testing.assert_allclose(points[:, m * p], tip_pose(x[:, : 3 * m], sub)[0], atol=1e-12)
     # neighbours: chords of arcs of length s_m/P, ≤ s_m/P and within the bend's chord ratio of it
     g = ModuleGeometry()
     steps = np.linalg.norm(np.diff(points, axis=1), axis=-1).reshape(4, modules, p)
@@ -101,7 +102,8 @@ def test_marker_node_draws_backbone_tip_path_and_ideal(rclpy_node: Any, launch: 
 
     def on_pose(m: Any) -> None:
         poses[(m.header.stamp.sec, m.header.stamp.nanosec)] = np.array(
-            [m.pose.position.x, m.pose.position.y, m.pose.position.z])
+            [m.pose.position.x, m.pose.position.y, m.pose.position.z]
+        )
 
     node.create_subscription(MarkerArray, f"{NS}/markers", arrays.append, 10)
     node.create_subscription(PoseStamped, f"{NS}/tracker/pose", on_pose, 500)
@@ -112,8 +114,7 @@ def test_marker_node_draws_backbone_tip_path_and_ideal(rclpy_node: Any, launch: 
     def latest() -> dict[str, Any]:
         return {m.ns: m for m in arrays[-1].markers} if arrays else {}
 
-    spin_until(node, lambda: {"backbone", "joints", "tip_path", "ideal"} <= set(latest()), STARTUP,
-               "all four markers")
+    spin_until(node, lambda: {"backbone", "joints", "tip_path", "ideal"} <= set(latest()), STARTUP, "all four markers")
     # Let the CPG and the arm settle on the action (~1 s), then one period more for the tip path.
     t0 = node.get_clock().now().nanoseconds
     spin_until(node, lambda: node.get_clock().now().nanoseconds - t0 > 3e9, 10.0, "3 s of markers")

@@ -118,8 +118,16 @@ def namespaces() -> Iterator[dict[str, str]]:
             _ip("-n", ns, "link", "set", dev, "up")
             # DDS discovery is multicast (239.255.0.1): route it over the veth, the only way out.
             _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)
-        ping = subprocess.run(["ip", "netns", "exec", WS_NS, "ping", "-c", "1", "-W", "5", addresses[RIG_NS]],
-                              capture_output=True, text=True, timeout=30) if shutil.which("ping") else None
+        ping = (
+            subprocess.run(
+                ["ip", "netns", "exec", WS_NS, "ping", "-c", "1", "-W", "5", addresses[RIG_NS]],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            if shutil.which("ping")
+            else None
+        )
         assert ping is None or ping.returncode == 0, ping.stdout + ping.stderr
         yield addresses
     finally:
@@ -134,10 +142,20 @@ class InNamespace:
     def __init__(self, procs: helpers.ProcessManager, ns: str) -> None:
         self.procs, self.ns = procs, ns
 
-    def start(self, cmd: Sequence[str], env: Mapping[str, str] | None = None, *, cwd: str | Path | None = None,
-              name: str | None = None) -> subprocess.Popen[bytes]:
-        return self.procs.start(["ip", "netns", "exec", self.ns, *cmd], env, cwd=cwd,
-                                name=f"{self.ns.split('_')[1]}-{name or Path(cmd[0]).name}")
+    def start(
+        self,
+        cmd: Sequence[str],
+        env: Mapping[str, str] | None = None,
+        *,
+        cwd: str | Path | None = None,
+        name: str | None = None,
+    ) -> subprocess.Popen[bytes]:
+        return self.procs.start(
+            ["ip", "netns", "exec", self.ns, *cmd],
+            env,
+            cwd=cwd,
+            name=f"{self.ns.split('_')[1]}-{name or Path(cmd[0]).name}",
+        )
 
     def output(self, proc: subprocess.Popen[bytes]) -> str:
         return self.procs.output(proc)
@@ -146,24 +164,38 @@ class InNamespace:
 def subnet_env(env: Mapping[str, str]) -> dict[str, str]:
     """The graph's environment on both "machines": discovery over the subnet, one domain, UDP only."""
     out = {k: v for k, v in env.items() if k not in helpers.DDS_UNSET}
-    out.update({"ROS_DOMAIN_ID": str(DOMAIN_ID), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
-                # Both namespaces share /dev/shm: without this, Fast DDS would carry the data
-                # over shared memory and only discovery over the veth.
-                "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"})
+    out.update(
+        {
+            "ROS_DOMAIN_ID": str(DOMAIN_ID),
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET",
+            # Both namespaces share /dev/shm: without this, Fast DDS would carry the data
+            # over shared memory and only discovery over the veth.
+            "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+        }
+    )
     return out
 
 
 def rx_bytes(ns: str, dev: str) -> int:
-    run = subprocess.run(["ip", "netns", "exec", ns, "cat", f"/sys/class/net/{dev}/statistics/rx_bytes"],
-                         capture_output=True, text=True, timeout=30, check=True)
+    run = subprocess.run(
+        ["ip", "netns", "exec", ns, "cat", f"/sys/class/net/{dev}/statistics/rx_bytes"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=True,
+    )
     return int(run.stdout)
 
 
-def test_set_target_across_two_network_namespaces(namespaces: dict[str, str], process_manager: helpers.ProcessManager,
-                                                  install_dir: Path, env: dict[str, str],
-                                                  trained: Path,  # noqa: F811
-                                                  workspace: dict[str, np.ndarray],  # noqa: F811
-                                                  tmp_path: Path) -> None:
+def test_set_target_across_two_network_namespaces(
+    namespaces: dict[str, str],
+    process_manager: helpers.ProcessManager,
+    install_dir: Path,
+    env: dict[str, str],
+    trained: Path,  # noqa: F811
+    workspace: dict[str, np.ndarray],  # noqa: F811
+    tmp_path: Path,
+) -> None:
     graph_env = subnet_env(env)
     rig, ws = InNamespace(process_manager, RIG_NS), InNamespace(process_manager, WS_NS)
     start_backend("rig", rig, install_dir, graph_env, tmp_path)
@@ -175,8 +207,13 @@ def test_set_target_across_two_network_namespaces(namespaces: dict[str, str], pr
     target = held_out(workspace, 1)[0]
     script = tmp_path / "client.py"
     script.write_text(CLIENT)
-    run = subprocess.run(["ip", "netns", "exec", WS_NS, sys.executable, str(script), *map(repr, map(float, target))],
-                         env=graph_env, capture_output=True, text=True, timeout=CLIENT_TIMEOUT)
+    run = subprocess.run(
+        ["ip", "netns", "exec", WS_NS, sys.executable, str(script), *map(repr, map(float, target))],
+        env=graph_env,
+        capture_output=True,
+        text=True,
+        timeout=CLIENT_TIMEOUT,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     resp = json.loads(run.stdout.strip().splitlines()[-1])
 
@@ -194,6 +231,8 @@ def test_set_target_across_two_network_namespaces(namespaces: dict[str, str], pr
     # The data went over the veth both ways: poses and joint_states to the workstation
     # (80 Hz poses + 50 Hz joint_states for seconds: far more than discovery's few kB), commands back.
     got_ws, got_rig = rx_bytes(WS_NS, WS_IF) - before[0], rx_bytes(RIG_NS, RIG_IF) - before[1]
-    print(f"veth: {got_ws} bytes to the workstation, {got_rig} to the rig during the request; "
-          f"error {resp['error']:.4f} (closed form {predicted:.4f})")
+    print(
+        f"veth: {got_ws} bytes to the workstation, {got_rig} to the rig during the request; "
+        f"error {resp['error']:.4f} (closed form {predicted:.4f})"
+    )
     assert got_ws > 100_000 and got_rig > 50_000, (got_ws, got_rig)

@@ -47,8 +47,13 @@ pytestmark = pytest.mark.graph
 NS = "/softarm"
 STARTUP = 30.0  # s: starting rclpy processes on a loaded 2-core machine is slow
 ACTION = np.array([0.01, 0.015, 0.02, math.radians(120.0), math.radians(240.0)])
-ACTION_PARAMS = {"amplitude_1": 0.01, "amplitude_2": 0.015, "amplitude_3": 0.02,
-                 "phase_21_deg": 120.0, "phase_31_deg": 240.0}
+ACTION_PARAMS = {
+    "amplitude_1": 0.01,
+    "amplitude_2": 0.015,
+    "amplitude_3": 0.02,
+    "phase_21_deg": 120.0,
+    "phase_31_deg": 240.0,
+}
 AMP_RTOL, PHASE_TOL = 0.02, math.radians(2.0)
 
 
@@ -136,7 +141,8 @@ def assert_features_match(node: Node, inbox: Inbox, action: np.ndarray, timeout:
     got = np.array(msg.data[:5])
     np.testing.assert_allclose(got[:3], expected[:3], rtol=AMP_RTOL)
     assert np.all(np.abs(wrap_angle(got[3:] - expected[3:])) < PHASE_TOL), (
-        f"phases {np.degrees(got[3:])} deg, expected {np.degrees(expected[3:])} deg")
+        f"phases {np.degrees(got[3:])} deg, expected {np.degrees(expected[3:])} deg"
+    )
 
 
 def assert_poses_are_tips(node: Node, timeout: float) -> int:
@@ -149,14 +155,14 @@ def assert_poses_are_tips(node: Node, timeout: float) -> int:
         spin_until(node, lambda: poses.messages and joints.messages, timeout, "poses and joint_states")
         poses.clear()
         joints.clear()
-        spin_until(node, lambda: len(poses.messages) >= 50 and len(joints.messages) >= 50, timeout,
-                   "50 poses and joint_states")
+        spin_until(
+            node, lambda: len(poses.messages) >= 50 and len(joints.messages) >= 50, timeout, "50 poses and joint_states"
+        )
     finally:
         poses.close()
         joints.close()
     tendons = {(m.header.stamp.sec, m.header.stamp.nanosec): np.array(m.position) for m in joints.messages}
-    pairs = [(m, tendons[k]) for m in poses.messages
-             if (k := (m.header.stamp.sec, m.header.stamp.nanosec)) in tendons]
+    pairs = [(m, tendons[k]) for m in poses.messages if (k := (m.header.stamp.sec, m.header.stamp.nanosec)) in tendons]
     assert len(pairs) >= 20, f"only {len(pairs)} poses share a stamp with a joint_states message"
     assert {m.header.frame_id for m, _ in pairs} == {"softarm_base"}
     got = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m, _ in pairs])
@@ -244,8 +250,9 @@ def test_cpg_node_commands_params_and_bad_input(rclpy_node: Node, launch: Callab
     # A reset network restarts from zero amplitude: all three tendons near 0 at once, which the
     # running oscillators (phases 110° and 250° apart) never show.
     assert call_service(node, Trigger, f"{NS}/cpg/reset", Trigger.Request()).success
-    spin_until(node, lambda: any(max(m.position) < 1e-3 for m in commands.messages), 5.0,
-               "a command from the reset CPG")
+    spin_until(
+        node, lambda: any(max(m.position) < 1e-3 for m in commands.messages), 5.0, "a command from the reset CPG"
+    )
 
 
 # ==================================================================== the graph, real time

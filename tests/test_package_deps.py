@@ -40,10 +40,25 @@ THIRD_PARTY = {
 }
 # ROS packages imported from Python: the key is the package name.
 ROS = {
-    "rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "std_srvs", "sensor_msgs",
-    "geometry_msgs", "diagnostic_msgs", "visualization_msgs", "rosgraph_msgs", "action_msgs",
-    "unique_identifier_msgs", "tf2_ros", "tf2_msgs", "launch", "launch_ros", "ament_index_python",
-    "rosidl_runtime_py", "rosbag2_py",
+    "rclpy",
+    "rcl_interfaces",
+    "builtin_interfaces",
+    "std_msgs",
+    "std_srvs",
+    "sensor_msgs",
+    "geometry_msgs",
+    "diagnostic_msgs",
+    "visualization_msgs",
+    "rosgraph_msgs",
+    "action_msgs",
+    "unique_identifier_msgs",
+    "tf2_ros",
+    "tf2_msgs",
+    "launch",
+    "launch_ros",
+    "ament_index_python",
+    "rosidl_runtime_py",
+    "rosbag2_py",
 }
 
 # (package, imported softarm package) pairs a package's test/ may import undeclared: the reverse
@@ -80,8 +95,10 @@ def imports(path: Path) -> list[tuple[int, str]]:
 
 def declared(package: Path) -> dict[str, set[str]]:
     root = ET.parse(package / "package.xml").getroot()
-    deps = {tag: {e.text.strip() for e in root.iter(tag) if e.text} for tag in
-            ("depend", "exec_depend", "test_depend", "build_depend", "buildtool_depend")}
+    deps = {
+        tag: {e.text.strip() for e in root.iter(tag) if e.text}
+        for tag in ("depend", "exec_depend", "test_depend", "build_depend", "buildtool_depend")
+    }
     runtime = deps["depend"] | deps["exec_depend"]
     return {"runtime": runtime, "test": runtime | deps["test_depend"]}
 
@@ -113,8 +130,9 @@ def test_every_import_is_a_declared_dependency(package: Path) -> None:
             try:
                 key = rosdep_key(module)
             except KeyError:
-                unknown.append(f"{where} (unknown module: add its rosdep key to THIRD_PARTY or ROS in "
-                               f"{Path(__file__).name})")
+                unknown.append(
+                    f"{where} (unknown module: add its rosdep key to THIRD_PARTY or ROS in {Path(__file__).name})"
+                )
                 continue
             if scope == "test" and (package.name, key) in CYCLE_EXEMPT:
                 continue
@@ -127,8 +145,9 @@ def test_every_import_is_a_declared_dependency(package: Path) -> None:
 
 def test_the_checker_sees_function_local_imports(tmp_path: Path) -> None:
     src = tmp_path / "m.py"
-    src.write_text("import os\n\ndef f():\n    import yaml.parser\n    from scipy.linalg import blas\n"
-                   "    from . import sibling\n")
+    src.write_text(
+        "import os\n\ndef f():\n    import yaml.parser\n    from scipy.linalg import blas\n    from . import sibling\n"
+    )
     assert imports(src) == [(1, "os"), (4, "yaml"), (5, "scipy")]
     assert [rosdep_key(m) for _, m in imports(src)] == [None, "python3-yaml", "python3-scipy"]
     with pytest.raises(KeyError):

@@ -35,8 +35,11 @@ try:
     from softarm_interfaces.srv import SetTarget
     from softarm_ros.contract import action_params
 except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
-    pytest.fail(f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
-                "source .venv/bin/activate && source ros_ws/install/setup.bash)", pytrace=False)
+    pytest.fail(
+        f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
+        "source .venv/bin/activate && source ros_ws/install/setup.bash)",
+        pytrace=False,
+    )
 
 # test_learner_node.py's fixtures: the policy trained once per module, processes, probe, graph, learner.
 trained, workspace, procs, probe = tln.trained, tln.workspace, tln.procs, tln.probe
@@ -61,8 +64,11 @@ class Goal:
         probe.spin_until(self.result_future.done, timeout, "the goal's result")
         response = self.result_future.result()
         # Feedback and result travel on different DDS entities: the last feedback may come second.
-        probe.spin_until(lambda: len(self.feedback) >= response.result.iterations, 5.0,
-                         lambda: f"{response.result.iterations} feedback messages (got {len(self.feedback)})")
+        probe.spin_until(
+            lambda: len(self.feedback) >= response.result.iterations,
+            5.0,
+            lambda: f"{response.result.iterations} feedback messages (got {len(self.feedback)})",
+        )
         return response.status, response.result
 
 
@@ -76,8 +82,16 @@ def client(learner: object, probe: Probe) -> ActionClient:
 
 def goal_of(target: np.ndarray, mode: str = "", max_iterations: int = 0, tolerance: float = 0.0) -> ReachTarget.Goal:
     ax, ay, az, pyx, pzx = (float(v) for v in target)
-    return ReachTarget.Goal(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx, mode=mode,
-                            max_iterations=max_iterations, tolerance=tolerance)
+    return ReachTarget.Goal(
+        amplitude_x=ax,
+        amplitude_y=ay,
+        amplitude_z=az,
+        phase_yx=pyx,
+        phase_zx=pzx,
+        mode=mode,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+    )
 
 
 def send(probe: Probe, client: ActionClient, goal: ReachTarget.Goal) -> Goal:
@@ -100,8 +114,9 @@ def ours(diagnostics: list[DiagnosticArray]) -> list[tuple[DiagnosticArray, obje
 
 
 def wait_feedback(probe: Probe, goal: Goal, n: int) -> None:
-    probe.spin_until(lambda: len(goal.feedback) >= n, RESULT_TIMEOUT,
-                     lambda: f"{n} feedback messages (got {len(goal.feedback)})")
+    probe.spin_until(
+        lambda: len(goal.feedback) >= n, RESULT_TIMEOUT, lambda: f"{n} feedback messages (got {len(goal.feedback)})"
+    )
 
 
 def cpg_action(probe: Probe) -> np.ndarray:
@@ -114,8 +129,9 @@ def cpg_action(probe: Probe) -> np.ndarray:
 
 
 def set_string_param(probe: Probe, name: str, value: str) -> None:
-    req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
-        type=ParameterType.PARAMETER_STRING, string_value=value))])
+    req = SetParameters.Request(
+        parameters=[Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))]
+    )
     resp = probe.call(SetParameters, f"{NS}/learner_node/set_parameters", req)
     assert resp.results[0].successful, resp.results[0].reason
 
@@ -129,16 +145,20 @@ def same_action(a: np.ndarray, b: np.ndarray) -> bool:
 class TestReachTarget:
     """All on the one shared learner process (test_learner_node's ``learner`` fixture)."""
 
-    def test_feedback_once_per_iteration_and_diagnostics(self, learner, probe: Probe, client: ActionClient,
-                                                         workspace: dict[str, np.ndarray]) -> None:
+    def test_feedback_once_per_iteration_and_diagnostics(
+        self, learner, probe: Probe, client: ActionClient, workspace: dict[str, np.ndarray]
+    ) -> None:
         diagnostics: list[DiagnosticArray] = []
         sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 100)
         try:
             goal = send(probe, client, goal_of(held_out(workspace, 1)[0], "learn", max_iterations=3, tolerance=1e-9))
             assert goal.handle.accepted
             status, result = goal.result(probe)
-            probe.spin_until(lambda: any(v.get("state") == "budget exhausted" for _, _, v in ours(diagnostics)), 5.0,
-                             "the learner's final status on /diagnostics")
+            probe.spin_until(
+                lambda: any(v.get("state") == "budget exhausted" for _, _, v in ours(diagnostics)),
+                5.0,
+                "the learner's final status on /diagnostics",
+            )
         finally:
             probe.node.destroy_subscription(sub)
         assert status == GoalStatus.STATUS_SUCCEEDED, result.message
@@ -163,9 +183,14 @@ class TestReachTarget:
         for key in ("target", "error", "best_error", "sigma", "action", "achieved"):
             assert key in values
 
-    def test_cancel_leaves_the_arm_on_the_best_action(self, learner, probe: Probe, client: ActionClient,
-                                                      procs: helpers.ProcessManager,
-                                                      workspace: dict[str, np.ndarray]) -> None:
+    def test_cancel_leaves_the_arm_on_the_best_action(
+        self,
+        learner,
+        probe: Probe,
+        client: ActionClient,
+        procs: helpers.ProcessManager,
+        workspace: dict[str, np.ndarray],
+    ) -> None:
         goal = send(probe, client, goal_of(held_out(workspace, 2)[1], "learn", max_iterations=LONG, tolerance=1e-9))
         assert goal.handle.accepted
         wait_feedback(probe, goal, 3)
@@ -186,9 +211,15 @@ class TestReachTarget:
         assert same_action(held, best.action), (held, best.action)
 
     @pytest.mark.parametrize("refine", ["cacla", "broyden"])
-    def test_a_learn_request_ends_on_its_best_action(self, learner, probe: Probe, client: ActionClient,
-                                                     procs: helpers.ProcessManager, workspace: dict[str, np.ndarray],
-                                                     refine: str) -> None:
+    def test_a_learn_request_ends_on_its_best_action(
+        self,
+        learner,
+        probe: Probe,
+        client: ActionClient,
+        procs: helpers.ProcessManager,
+        workspace: dict[str, np.ndarray],
+        refine: str,
+    ) -> None:
         """Issue 8: learn mode never leaves things worse: iteration 1 is the policy's mean, the best
         error so far never rises, the result is the best iteration and cpg_node is left on it."""
         set_string_param(probe, "refine", refine)
@@ -209,13 +240,19 @@ class TestReachTarget:
         assert same_action(held, best.action), (held, best.action, result.message + procs.output(learner))
 
     def test_refine_must_be_known(self, learner, probe: Probe) -> None:
-        req = SetParameters.Request(parameters=[Parameter(name="refine", value=ParameterValue(
-            type=ParameterType.PARAMETER_STRING, string_value="newton"))])
+        req = SetParameters.Request(
+            parameters=[
+                Parameter(
+                    name="refine", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="newton")
+                )
+            ]
+        )
         resp = probe.call(SetParameters, f"{NS}/learner_node/set_parameters", req)
         assert not resp.results[0].successful and "cacla" in resp.results[0].reason
 
-    def test_a_new_goal_aborts_the_running_one(self, learner, probe: Probe, client: ActionClient,
-                                               workspace: dict[str, np.ndarray]) -> None:
+    def test_a_new_goal_aborts_the_running_one(
+        self, learner, probe: Probe, client: ActionClient, workspace: dict[str, np.ndarray]
+    ) -> None:
         first_target, second_target = held_out(workspace, 4)[2:4]
         first = send(probe, client, goal_of(first_target, "learn", max_iterations=LONG, tolerance=1e-9))
         assert first.handle.accepted
@@ -233,47 +270,70 @@ class TestReachTarget:
         assert [f.iteration for f in second.feedback] == [1] and second.feedback[0].sigma == 0.0
         np.testing.assert_allclose(result.cpg_params, second.feedback[0].action, rtol=1e-12)
 
-    @pytest.mark.parametrize(("overrides", "reason"), [
-        ({"amplitude_x": math.nan}, "finite"),
-        ({"phase_zx": math.inf}, "finite"),
-        ({"amplitude_y": -0.002}, ">= 0"),
-        ({"amplitude_x": 0.5}, "outside what the policy knows"),
-        ({"phase_yx": 90.0}, "radians, not degrees"),
-        ({"mode": "dance"}, "unknown mode"),
-    ])
-    def test_a_bad_goal_is_rejected_at_acceptance(self, learner, probe: Probe, client: ActionClient,
-                                                  procs: helpers.ProcessManager, workspace: dict[str, np.ndarray],
-                                                  overrides: dict, reason: str) -> None:
+    @pytest.mark.parametrize(
+        ("overrides", "reason"),
+        [
+            ({"amplitude_x": math.nan}, "finite"),
+            ({"phase_zx": math.inf}, "finite"),
+            ({"amplitude_y": -0.002}, ">= 0"),
+            ({"amplitude_x": 0.5}, "outside what the policy knows"),
+            ({"phase_yx": 90.0}, "radians, not degrees"),
+            ({"mode": "dance"}, "unknown mode"),
+        ],
+    )
+    def test_a_bad_goal_is_rejected_at_acceptance(
+        self,
+        learner,
+        probe: Probe,
+        client: ActionClient,
+        procs: helpers.ProcessManager,
+        workspace: dict[str, np.ndarray],
+        overrides: dict,
+        reason: str,
+    ) -> None:
         goal = goal_of(held_out(workspace, 1)[0])
         for k, v in overrides.items():
             setattr(goal, k, v)
         logged = procs.output(learner).count("learner/reach_target goal rejected")
         sent = send(probe, client, goal)
         assert not sent.handle.accepted
-        helpers.wait_for(lambda: procs.output(learner).count("learner/reach_target goal rejected") > logged, 5.0,
-                         message=lambda: "the rejection in the learner's log")
+        helpers.wait_for(
+            lambda: procs.output(learner).count("learner/reach_target goal rejected") > logged,
+            5.0,
+            message=lambda: "the rejection in the learner's log",
+        )
         line = [ln for ln in procs.output(learner).splitlines() if "learner/reach_target goal rejected" in ln][-1]
         assert reason in line, line
         assert learner.poll() is None
 
-    def test_set_target_and_the_action_pre_empt_each_other(self, learner, probe: Probe, client: ActionClient,
-                                                           workspace: dict[str, np.ndarray]) -> None:
+    def test_set_target_and_the_action_pre_empt_each_other(
+        self, learner, probe: Probe, client: ActionClient, workspace: dict[str, np.ndarray]
+    ) -> None:
         targets = held_out(workspace, 6)[4:6]
         # A SetTarget request pre-empts a running goal: the goal ends ABORTED and says by whom.
         goal = send(probe, client, goal_of(targets[0], "learn", max_iterations=LONG, tolerance=1e-9))
         assert goal.handle.accepted
         wait_feedback(probe, goal, 1)
         resp = probe.set_target(targets[1])
-        assert resp.success and resp.message.startswith("reproduced") and "pre-empted request #" in resp.message, \
+        assert resp.success and resp.message.startswith("reproduced") and "pre-empted request #" in resp.message, (
             resp.message
+        )
         status, result = goal.result(probe)
         assert status == GoalStatus.STATUS_ABORTED and "pre-empted by request #" in result.message, result.message
         # A goal pre-empts a waiting SetTarget request.
         before = len(probe.progress)
-        call = probe.call_async(SetTarget, f"{NS}/learner/set_target",
-                                target_request(targets[0], "learn", max_iterations=LONG, tolerance=1e-9))
-        probe.spin_until(lambda: any(p.get("max_iterations") == str(LONG) and p["iteration"] == "1"
-                                     for p in probe.progress[before:]), RESULT_TIMEOUT, "the request's first iteration")
+        call = probe.call_async(
+            SetTarget,
+            f"{NS}/learner/set_target",
+            target_request(targets[0], "learn", max_iterations=LONG, tolerance=1e-9),
+        )
+        probe.spin_until(
+            lambda: any(
+                p.get("max_iterations") == str(LONG) and p["iteration"] == "1" for p in probe.progress[before:]
+            ),
+            RESULT_TIMEOUT,
+            "the request's first iteration",
+        )
         goal = send(probe, client, goal_of(targets[1]))
         assert goal.handle.accepted
         probe.spin_until(call.done, 10.0, "the pre-empted request's response")
@@ -282,4 +342,3 @@ class TestReachTarget:
         assert status == GoalStatus.STATUS_SUCCEEDED and result.success, result.message
         # And SetTarget on its own still works beside the action server.
         assert probe.set_target(targets[1]).success
-

@@ -55,10 +55,14 @@ def exe(install: Path, pkg: str, name: str) -> str:
     return str(install / pkg / "lib" / pkg / name)
 
 
-def wait_line(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], text: str,
-              timeout: float = STARTUP) -> None:
-    helpers.wait_for(lambda: text in procs.output(proc) or proc.poll() is not None, timeout,
-                     message=lambda: f"{text!r} in the output of pid {proc.pid}:\n{procs.output(proc)}")
+def wait_line(
+    procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], text: str, timeout: float = STARTUP
+) -> None:
+    helpers.wait_for(
+        lambda: text in procs.output(proc) or proc.poll() is not None,
+        timeout,
+        message=lambda: f"{text!r} in the output of pid {proc.pid}:\n{procs.output(proc)}",
+    )
     assert proc.poll() is None, procs.output(proc)
 
 
@@ -101,29 +105,71 @@ def procs(tmp_path: Path) -> Iterator[helpers.ProcessManager]:
     manager.stop_all()
 
 
-def test_graph_nodes_stop_cleanly_and_the_learner_saves_once(variant, procs: helpers.ProcessManager,
-                                                              install_dir: Path, ros_env: dict[str, str],
-                                                              rclpy_node, tmp_path: Path) -> None:
+def test_graph_nodes_stop_cleanly_and_the_learner_saves_once(
+    variant, procs: helpers.ProcessManager, install_dir: Path, ros_env: dict[str, str], rclpy_node, tmp_path: Path
+) -> None:
     original = make_policy(tmp_path / "policy.npz")
     saved = tmp_path / "saved.npz"
     sim_time = ["-p", "use_sim_time:=true"]
     started = {
-        "sim_node": procs.start([exe(install_dir, "softarm_sim", "sim_node"), "--ros-args", "-p",
-                                 "publish_clock:=true", "-p", "time_scale:=5.0"], ros_env, name="sim_node"),
-        "cpg_node": procs.start([exe(install_dir, "softarm_cpg", "cpg_node"), "--ros-args", *sim_time],
-                                ros_env, name="cpg_node"),
-        "estimator_node": procs.start([exe(install_dir, "softarm_estimator", "estimator_node"), "--ros-args",
-                                       *sim_time, "-p", "publish_rate_hz:=20.0"], ros_env, name="estimator_node"),
-        "learner_node": procs.start([exe(install_dir, "softarm_learner", "learner_node"), "--ros-args", *sim_time,
-                                     "-p", f"policy_file:={tmp_path / 'policy.npz'}", "-p", f"save_file:={saved}",
-                                     "-p", "seed:=1", "-p", "settle_time_s:=2.0"], ros_env, name="learner_node"),
+        "sim_node": procs.start(
+            [
+                exe(install_dir, "softarm_sim", "sim_node"),
+                "--ros-args",
+                "-p",
+                "publish_clock:=true",
+                "-p",
+                "time_scale:=5.0",
+            ],
+            ros_env,
+            name="sim_node",
+        ),
+        "cpg_node": procs.start(
+            [exe(install_dir, "softarm_cpg", "cpg_node"), "--ros-args", *sim_time], ros_env, name="cpg_node"
+        ),
+        "estimator_node": procs.start(
+            [
+                exe(install_dir, "softarm_estimator", "estimator_node"),
+                "--ros-args",
+                *sim_time,
+                "-p",
+                "publish_rate_hz:=20.0",
+            ],
+            ros_env,
+            name="estimator_node",
+        ),
+        "learner_node": procs.start(
+            [
+                exe(install_dir, "softarm_learner", "learner_node"),
+                "--ros-args",
+                *sim_time,
+                "-p",
+                f"policy_file:={tmp_path / 'policy.npz'}",
+                "-p",
+                f"save_file:={saved}",
+                "-p",
+                "seed:=1",
+                "-p",
+                "settle_time_s:=2.0",
+            ],
+            ros_env,
+            name="learner_node",
+        ),
     }
     for name, proc in started.items():
         wait_line(procs, proc, "learner_node ready" if name == "learner_node" else f"]: {name}: ")
     # A long learn request, still running at the signal: one finished iteration = a changed policy.
-    req = SetTarget.Request(amplitude_x=TARGET[0], amplitude_y=TARGET[1], amplitude_z=TARGET[2],
-                            phase_yx=TARGET[3], phase_zx=TARGET[4], mode="learn", max_iterations=1000,
-                            tolerance=1e-6, wait=False)
+    req = SetTarget.Request(
+        amplitude_x=TARGET[0],
+        amplitude_y=TARGET[1],
+        amplitude_z=TARGET[2],
+        phase_yx=TARGET[3],
+        phase_zx=TARGET[4],
+        mode="learn",
+        max_iterations=1000,
+        tolerance=1e-6,
+        wait=False,
+    )
     resp = helpers.call_service(rclpy_node, SetTarget, "/softarm/learner/set_target", req, timeout=STARTUP)
     assert resp.success, resp.message
     wait_line(procs, started["learner_node"], "learn iteration 1/", timeout=60.0)
@@ -138,19 +184,36 @@ def test_graph_nodes_stop_cleanly_and_the_learner_saves_once(variant, procs: hel
     assert not np.array_equal(changed.agent.critic_weights, original.agent.critic_weights)  # it learned
 
 
-def test_driver_nodes_stop_cleanly_with_torque_off(variant, procs: helpers.ProcessManager, install_dir: Path,
-                                                   ros_env: dict[str, str]) -> None:
+def test_driver_nodes_stop_cleanly_with_torque_off(
+    variant, procs: helpers.ProcessManager, install_dir: Path, ros_env: dict[str, str]
+) -> None:
     with DynamixelEmulator((1, 2, 3)) as motors, TrakstarEmulator() as tracker:
         started = {
-            "motor_node": procs.start([exe(install_dir, "softarm_drivers", "motor_node"), "--ros-args", "-p",
-                                       f"port:={motors.link_path}", "-p", "latency_timer:=40.0"],
-                                      ros_env, name="motor_node"),
-            "tracker_node": procs.start([exe(install_dir, "softarm_drivers", "tracker_node"), "--ros-args", "-p",
-                                         f"port:={tracker.link_path}"], ros_env, name="tracker_node"),
+            "motor_node": procs.start(
+                [
+                    exe(install_dir, "softarm_drivers", "motor_node"),
+                    "--ros-args",
+                    "-p",
+                    f"port:={motors.link_path}",
+                    "-p",
+                    "latency_timer:=40.0",
+                ],
+                ros_env,
+                name="motor_node",
+            ),
+            "tracker_node": procs.start(
+                [exe(install_dir, "softarm_drivers", "tracker_node"), "--ros-args", "-p", f"port:={tracker.link_path}"],
+                ros_env,
+                name="tracker_node",
+            ),
         }
-        helpers.wait_for(lambda: motors.torque_enabled() == [True] * 3 and tracker.streaming, STARTUP,
-                         message=lambda: "torque on and the tracker streaming:\n"
-                         + "\n".join(procs.output(p) for p in started.values()))
+        helpers.wait_for(
+            lambda: motors.torque_enabled() == [True] * 3 and tracker.streaming,
+            STARTUP,
+            message=lambda: (
+                "torque on and the tracker streaming:\n" + "\n".join(procs.output(p) for p in started.values())
+            ),
+        )
         send(list(started.values()), variant)
         outputs = assert_clean_exits(procs, started)
         torque = motors.register_writes(64)
@@ -162,11 +225,21 @@ def test_driver_nodes_stop_cleanly_with_torque_off(variant, procs: helpers.Proce
         assert outputs["motor_node"].count("closed") == 1 and outputs["tracker_node"].count("closed") == 1
 
 
-def test_pcc_rig_emulator_stops_cleanly(variant, procs: helpers.ProcessManager, install_dir: Path,
-                                        ros_env: dict[str, str], tmp_path: Path) -> None:
+def test_pcc_rig_emulator_stops_cleanly(
+    variant, procs: helpers.ProcessManager, install_dir: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
     links = (tmp_path / "dxl", tmp_path / "trakstar")
-    proc = procs.start([exe(install_dir, "softarm_drivers", "pcc_rig_emulator"), "--dynamixel-link", str(links[0]),
-                        "--trakstar-link", str(links[1])], ros_env, name="pcc_rig_emulator")
+    proc = procs.start(
+        [
+            exe(install_dir, "softarm_drivers", "pcc_rig_emulator"),
+            "--dynamixel-link",
+            str(links[0]),
+            "--trakstar-link",
+            str(links[1]),
+        ],
+        ros_env,
+        name="pcc_rig_emulator",
+    )
     wait_line(procs, proc, "pcc rig ready")
     send([proc], variant)
     assert_clean_exits(procs, {"pcc_rig_emulator": proc})

@@ -27,9 +27,13 @@ except ImportError as exc:
 NS = "/softarm"
 STARTUP = 60.0
 PARAMS = {
-    "module_rest_length": [0.27], "module_actuator_radius": [0.045], "module_bias": [0.015],
-    "tendon_gains": [1.0, 0.9, 1.1], "tendon_offsets": [0.002, -0.001, 0.0],
-    "tracker_translation": [0.1, -0.05, 0.3], "tracker_rpy_deg": [10.0, -5.0, 60.0],
+    "module_rest_length": [0.27],
+    "module_actuator_radius": [0.045],
+    "module_bias": [0.015],
+    "tendon_gains": [1.0, 0.9, 1.1],
+    "tendon_offsets": [0.002, -0.001, 0.0],
+    "tracker_translation": [0.1, -0.05, 0.3],
+    "tracker_rpy_deg": [10.0, -5.0, 60.0],
 }
 
 
@@ -44,8 +48,9 @@ def sim_command(install: Path, **params: Any) -> list[str]:
     return cmd
 
 
-def test_sim_node_publishes_the_calibrated_poses(install_dir: Path, start_process: Callable[..., Any],
-                                                 ros_env: dict, rclpy_node: Any) -> None:
+def test_sim_node_publishes_the_calibrated_poses(
+    install_dir: Path, start_process: Callable[..., Any], ros_env: dict, rclpy_node: Any
+) -> None:
     start_process(sim_command(install_dir, **PARAMS), ros_env, name="sim_node")
     node = rclpy_node
     model = SimModel.from_parameters(PARAMS)
@@ -67,8 +72,12 @@ def test_sim_node_publishes_the_calibrated_poses(install_dir: Path, start_proces
         pub.publish(msg)
 
     node.create_timer(0.02, send)
-    helpers.spin_until(node, lambda: joints and np.allclose(joints[-1], x, atol=1e-9), STARTUP,
-                       lambda: f"joint_states to reach the command {x} (last {joints[-1:]})")
+    helpers.spin_until(
+        node,
+        lambda: joints and np.allclose(joints[-1], x, atol=1e-9),
+        STARTUP,
+        lambda: f"joint_states to reach the command {x} (last {joints[-1:]})",
+    )
     # joint_states reports the motor positions; the arm bends under gain * x + offset.
     n = len(poses)
     helpers.spin_until(node, lambda: len(poses) >= n + 20, 10.0, "tracker poses")
@@ -85,17 +94,26 @@ def test_sim_node_publishes_the_calibrated_poses(install_dir: Path, start_proces
     assert angle > 5.0  # the tracker frame turns the reported orientation too
 
 
-@pytest.mark.parametrize(("name", "value", "needs"), [
-    ("tendon_gains", [1.0, 1.0], "needs 6 values (one per tendon of 2 modules x 3 tendons"),
-    ("tendon_offsets", [0.0] * 3, "needs 6 values (one per tendon of 2 modules x 3 tendons"),
-    ("module_rest_length", [0.25], "needs 2 values (one per module of 2 modules x 3 tendons)"),
-    ("tracker_rpy_deg", [0.0, 0.0], "needs 3 values (roll, pitch, yaw in deg)"),
-    ("tendon_gains", [1.0, 1.0, 1.0, 1.0, 1.0, -1.0], "tendon_gains must lie in"),
-])
-def test_bad_calibration_parameters_exit_2(install_dir: Path, ros_env: dict, name: str, value: list,
-                                           needs: str) -> None:
-    p = subprocess.run(sim_command(install_dir, modules=2, **{name: value}), env=ros_env, capture_output=True,
-                       text=True, timeout=STARTUP)
+@pytest.mark.parametrize(
+    ("name", "value", "needs"),
+    [
+        ("tendon_gains", [1.0, 1.0], "needs 6 values (one per tendon of 2 modules x 3 tendons"),
+        ("tendon_offsets", [0.0] * 3, "needs 6 values (one per tendon of 2 modules x 3 tendons"),
+        ("module_rest_length", [0.25], "needs 2 values (one per module of 2 modules x 3 tendons)"),
+        ("tracker_rpy_deg", [0.0, 0.0], "needs 3 values (roll, pitch, yaw in deg)"),
+        ("tendon_gains", [1.0, 1.0, 1.0, 1.0, 1.0, -1.0], "tendon_gains must lie in"),
+    ],
+)
+def test_bad_calibration_parameters_exit_2(
+    install_dir: Path, ros_env: dict, name: str, value: list, needs: str
+) -> None:
+    p = subprocess.run(
+        sim_command(install_dir, modules=2, **{name: value}),
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=STARTUP,
+    )
     assert p.returncode == 2, p.stdout + p.stderr
     out = p.stdout + p.stderr
     assert needs in out and (name in out or "tendon_gains" in out), out

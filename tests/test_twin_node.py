@@ -24,9 +24,11 @@ pytestmark = pytest.mark.graph
 
 NS = "/softarm"
 STARTUP = 30.0
-TOPICS = {f"{NS}/tracker/pose": "geometry_msgs/msg/PoseStamped",
-          f"{NS}/joint_states": "sensor_msgs/msg/JointState",
-          "/clock": "rosgraph_msgs/msg/Clock"}
+TOPICS = {
+    f"{NS}/tracker/pose": "geometry_msgs/msg/PoseStamped",
+    f"{NS}/joint_states": "sensor_msgs/msg/JointState",
+    "/clock": "rosgraph_msgs/msg/Clock",
+}
 
 
 def test_twin_publishes_the_drivers_topics_and_moves(rclpy_node: Node, launch: Callable[..., Any]) -> None:
@@ -37,8 +39,9 @@ def test_twin_publishes_the_drivers_topics_and_moves(rclpy_node: Node, launch: C
     clock: list[Clock] = []
     node.create_subscription(PoseStamped, f"{NS}/tracker/pose", poses.append, 100)
     node.create_subscription(JointState, f"{NS}/joint_states", joints.append, 100)
-    node.create_subscription(Clock, "/clock", clock.append,
-                             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    node.create_subscription(
+        Clock, "/clock", clock.append, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    )
     spin_until(node, lambda: len(poses) > 20 and len(joints) > 20 and clock, STARTUP, "twin poses, joints, clock")
 
     for topic, type_name in TOPICS.items():

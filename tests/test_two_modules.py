@@ -70,9 +70,19 @@ STATIC_X = (0.03, 0.004, 0.015, 0.008, 0.025, 0.002)
 
 # ================================================================== policies and targets
 
+
 def run_experiment(install: Path, env: dict[str, str], out: Path, *args: str) -> Path:
-    cmd = [str(executable(install, "softarm_learner", "softarm-experiment")), "--quick", "--out", str(out),
-           "--no-plots", "--no-progress", "--seed", "3", *args]
+    cmd = [
+        str(executable(install, "softarm_learner", "softarm-experiment")),
+        "--quick",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--no-progress",
+        "--seed",
+        "3",
+        *args,
+    ]
     run = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
     return out
@@ -83,8 +93,17 @@ def experiment(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env:
     """The two-module policy with its workspace: the smallest budget tried (400 actions, 2 epochs)
     whose held-out error (~0.03) leaves MAX_MEAN_ERROR far away; 200 actions or 1 epoch give
     0.05-0.07."""
-    return run_experiment(install_dir, env, tmp_path_factory.mktemp("two_modules"),
-                          "--modules", str(MODULES), "--workspace-size", "400", "--epochs", "2")
+    return run_experiment(
+        install_dir,
+        env,
+        tmp_path_factory.mktemp("two_modules"),
+        "--modules",
+        str(MODULES),
+        "--workspace-size",
+        "400",
+        "--epochs",
+        "2",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -97,9 +116,21 @@ def policy_file(experiment: Path) -> Path:
 @pytest.fixture(scope="module")
 def one_module_policy(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: dict[str, str]) -> Path:
     """A valid one-module policy file (quality irrelevant: it must only be refused)."""
-    out = run_experiment(install_dir, env, tmp_path_factory.mktemp("one_module"), "--modules", "1",
-                         "--workspace-size", "60", "--epochs", "1", "--first-iterations", "2",
-                         "--later-iterations", "1")
+    out = run_experiment(
+        install_dir,
+        env,
+        tmp_path_factory.mktemp("one_module"),
+        "--modules",
+        "1",
+        "--workspace-size",
+        "60",
+        "--epochs",
+        "1",
+        "--first-iterations",
+        "2",
+        "--later-iterations",
+        "1",
+    )
     assert Policy.load(out / "policy.npz").layout.n_modules == 1
     return out / "policy.npz"
 
@@ -116,18 +147,23 @@ def targets(experiment: Path, policy_file: Path) -> np.ndarray:
 
 # ================================================================== helpers
 
+
 def wait_ready(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], text: str) -> str:
     """Wait for ``text`` in the output of a process that must stay up; returns the output."""
-    helpers.wait_for(lambda: text in procs.output(proc) or proc.poll() is not None, STARTUP,
-                     message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc))
+    helpers.wait_for(
+        lambda: text in procs.output(proc) or proc.poll() is not None,
+        STARTUP,
+        message=lambda: f"{text!r} from {proc.args[0]}:\n" + procs.output(proc),
+    )
     assert proc.poll() is None, procs.output(proc)
     return procs.output(proc)
 
 
 def wait_exit(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes]) -> tuple[int, str]:
     """Wait for a process that must refuse to run; returns its exit code and output."""
-    helpers.wait_for(lambda: proc.poll() is not None, STARTUP,
-                     message=lambda: f"{proc.args[0]} to exit:\n" + procs.output(proc))
+    helpers.wait_for(
+        lambda: proc.poll() is not None, STARTUP, message=lambda: f"{proc.args[0]} to exit:\n" + procs.output(proc)
+    )
     return proc.returncode, procs.output(proc)
 
 
@@ -148,9 +184,15 @@ def feature_error(exact: np.ndarray, achieved: np.ndarray, policy: Policy) -> fl
 
 # ================================================================== the simulated rig
 
+
 @pytest.fixture(scope="class")
-def sim_graph(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: dict[str, str],
-              probe: Probe, policy_file: Path) -> Iterator[tuple[helpers.ProcessManager, object]]:  # noqa: F811
+def sim_graph(
+    tmp_path_factory: pytest.TempPathFactory,
+    install_dir: Path,
+    env: dict[str, str],
+    probe: Probe,
+    policy_file: Path,  # noqa: F811
+) -> Iterator[tuple[helpers.ProcessManager, object]]:  # noqa: F811
     """sim_node (publish_clock, time scale 5) + cpg + estimator + learner on sim time, every sized
     node with modules:=2; yields the process manager and the learner once it is ready. Stopped
     after its class: the emulated rig must be the only owner of joint_states later."""
@@ -158,17 +200,48 @@ def sim_graph(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: 
     modules = ["-p", f"modules:={MODULES}"]
     sim_time = ["-p", "use_sim_time:=true"]
     try:
-        procs.start([str(executable(install_dir, "softarm_sim", "sim_node")), "--ros-args", *modules,
-                     "-p", "publish_clock:=true", "-p", f"time_scale:={TIME_SCALE}"], env)
-        procs.start([str(executable(install_dir, "softarm_cpg", "cpg_node")), "--ros-args", *modules, *sim_time],
-                    env)
-        procs.start([str(executable(install_dir, "softarm_estimator", "estimator_node")), "--ros-args", *sim_time,
-                     "-p", "publish_rate_hz:=20.0"], env)
-        learner = procs.start([str(executable(install_dir, "softarm_learner", "learner_node")), "--ros-args",
-                               "--params-file", str(config(install_dir, "softarm_learner", "learner.yaml")),
-                               *modules, *sim_time, "-p", "seed:=1", "-p", f"settle_time_s:={SETTLE_S}",
-                               "-p", f"policy_file:={policy_file}",
-                               "-p", f"save_file:={tmp_path_factory.mktemp('sim_save') / 'policy.npz'}"], env)
+        procs.start(
+            [
+                str(executable(install_dir, "softarm_sim", "sim_node")),
+                "--ros-args",
+                *modules,
+                "-p",
+                "publish_clock:=true",
+                "-p",
+                f"time_scale:={TIME_SCALE}",
+            ],
+            env,
+        )
+        procs.start([str(executable(install_dir, "softarm_cpg", "cpg_node")), "--ros-args", *modules, *sim_time], env)
+        procs.start(
+            [
+                str(executable(install_dir, "softarm_estimator", "estimator_node")),
+                "--ros-args",
+                *sim_time,
+                "-p",
+                "publish_rate_hz:=20.0",
+            ],
+            env,
+        )
+        learner = procs.start(
+            [
+                str(executable(install_dir, "softarm_learner", "learner_node")),
+                "--ros-args",
+                "--params-file",
+                str(config(install_dir, "softarm_learner", "learner.yaml")),
+                *modules,
+                *sim_time,
+                "-p",
+                "seed:=1",
+                "-p",
+                f"settle_time_s:={SETTLE_S}",
+                "-p",
+                f"policy_file:={policy_file}",
+                "-p",
+                f"save_file:={tmp_path_factory.mktemp('sim_save') / 'policy.npz'}",
+            ],
+            env,
+        )
         out = wait_ready(procs, learner, "learner_node ready")
         assert f"for {LAYOUT.describe()}" in out, out
         yield procs, learner
@@ -180,8 +253,13 @@ class TestSimulatedTwoModuleRig:
     def test_sim_node_publishes_six_tendons(self, sim_graph, probe: Probe) -> None:  # noqa: F811
         assert joint_names(probe) == LAYOUT.joint_names == [f"tendon_{j}" for j in range(1, 7)]
 
-    def test_reproduce_held_out_targets(self, sim_graph, probe: Probe, policy_file: Path,  # noqa: F811
-                                        targets: np.ndarray) -> None:
+    def test_reproduce_held_out_targets(
+        self,
+        sim_graph,
+        probe: Probe,  # noqa: F811
+        policy_file: Path,  # noqa: F811
+        targets: np.ndarray,
+    ) -> None:
         procs, learner = sim_graph
         policy = Policy.load(policy_file)
         chosen = targets[:N_SIM_TARGETS]
@@ -202,13 +280,20 @@ class TestSimulatedTwoModuleRig:
         assert_one_back_end(probe)
         predicted = predicted_errors(policy, chosen, 0.0)
         gap_text = ", ".join(f"{g:.1e}" for g in gaps)
-        print(f"sim, 2 modules: reproduce errors {np.round(errors, 4).tolist()} (closed form "
-              f"{np.round(predicted, 4).tolist()}); achieved vs exact steady features (|R|) {gap_text}")
+        print(
+            f"sim, 2 modules: reproduce errors {np.round(errors, 4).tolist()} (closed form "
+            f"{np.round(predicted, 4).tolist()}); achieved vs exact steady features (|R|) {gap_text}"
+        )
         assert np.mean(errors) <= MAX_MEAN_ERROR, errors
         np.testing.assert_allclose(errors, predicted, atol=FEATURE_TOL)
 
-    def test_learn_request_explores_all_eleven_components(self, sim_graph, probe: Probe,  # noqa: F811
-                                                          policy_file: Path, targets: np.ndarray) -> None:
+    def test_learn_request_explores_all_eleven_components(
+        self,
+        sim_graph,
+        probe: Probe,  # noqa: F811
+        policy_file: Path,
+        targets: np.ndarray,
+    ) -> None:
         procs, learner = sim_graph
         policy = Policy.load(policy_file)
         resp = probe.set_target(targets[0], "learn", max_iterations=2, tolerance=1e-9, timeout=120.0)
@@ -226,10 +311,16 @@ class TestSimulatedTwoModuleRig:
 
 # ================================================================== the emulated rig, six motors
 
-def test_emulated_six_motor_rig_reproduces_a_target(process_manager: helpers.ProcessManager, install_dir: Path,
-                                                     env: dict[str, str], probe: Probe,  # noqa: F811
-                                                     policy_file: Path, targets: np.ndarray,
-                                                     tmp_path: Path) -> None:
+
+def test_emulated_six_motor_rig_reproduces_a_target(
+    process_manager: helpers.ProcessManager,
+    install_dir: Path,
+    env: dict[str, str],
+    probe: Probe,  # noqa: F811
+    policy_file: Path,
+    targets: np.ndarray,
+    tmp_path: Path,
+) -> None:
     rig, _, motor = start_backend("rig", process_manager, install_dir, env, tmp_path, modules=MODULES)
     assert "ids [1, 2, 3, 4, 5, 6]" in process_manager.output(rig), process_manager.output(rig)
     assert joint_names(probe) == LAYOUT.joint_names, process_manager.output(motor)
@@ -237,29 +328,47 @@ def test_emulated_six_motor_rig_reproduces_a_target(process_manager: helpers.Pro
     pos_err, ang_err = check_static_pose(probe, STATIC_X, LAYOUT)
     start_upper_graph(process_manager, install_dir, env, policy_file, tmp_path / "scratch.npz", modules=MODULES)
     errors, predicted = reproduce_targets(probe, policy_file, targets[:1], RIG_LAG_S)
-    print(f"rig, 6 motors: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce error "
-          f"{errors[0]:.4f} (closed form with {RIG_LAG_S * 1e3:g} ms servo lag {predicted[0]:.4f})")
+    print(
+        f"rig, 6 motors: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce error "
+        f"{errors[0]:.4f} (closed form with {RIG_LAG_S * 1e3:g} ms servo lag {predicted[0]:.4f})"
+    )
     assert motor.poll() is None, process_manager.output(motor)
 
 
 # ================================================================== refusals
 
+
 @pytest.mark.parametrize(("graph_modules", "policy_modules"), [(2, 1), (1, 2)])
-def test_learner_refuses_a_policy_of_another_layout(graph_modules: int, policy_modules: int,
-                                                    process_manager: helpers.ProcessManager, install_dir: Path,
-                                                    env: dict[str, str], probe: Probe,  # noqa: F811
-                                                    one_module_policy: Path,
-                                                    request: pytest.FixtureRequest) -> None:
+def test_learner_refuses_a_policy_of_another_layout(
+    graph_modules: int,
+    policy_modules: int,
+    process_manager: helpers.ProcessManager,
+    install_dir: Path,
+    env: dict[str, str],
+    probe: Probe,  # noqa: F811
+    one_module_policy: Path,
+    request: pytest.FixtureRequest,
+) -> None:
     # Only the (1, 2) case needs the two-module policy: (2, 1) does not depend on loading it.
     path = one_module_policy if policy_modules == 1 else request.getfixturevalue("policy_file")
     with np.load(one_module_policy.parent / "workspace.npz") as ws:
         target = ws["features"][ws["test"][0]]  # any sensible target: it must be refused anyway
-    learner = process_manager.start([str(executable(install_dir, "softarm_learner", "learner_node")),
-                                     "--ros-args", "-p", f"modules:={graph_modules}", "-p", f"policy_file:={path}"],
-                                    env)
+    learner = process_manager.start(
+        [
+            str(executable(install_dir, "softarm_learner", "learner_node")),
+            "--ros-args",
+            "-p",
+            f"modules:={graph_modules}",
+            "-p",
+            f"policy_file:={path}",
+        ],
+        env,
+    )
     out = wait_ready(process_manager, learner, "learner_node ready")
-    both = (f"the policy is for {ArmLayout.uniform(policy_modules).describe()}, but the graph runs "
-            f"{ArmLayout.uniform(graph_modules).describe()}")
+    both = (
+        f"the policy is for {ArmLayout.uniform(policy_modules).describe()}, but the graph runs "
+        f"{ArmLayout.uniform(graph_modules).describe()}"
+    )
     assert both in out and "NO POLICY" in out, out
     resp = probe.set_target(target)
     assert not resp.success and resp.message.startswith("refused") and "no policy" in resp.message, resp.message
@@ -268,28 +377,72 @@ def test_learner_refuses_a_policy_of_another_layout(graph_modules: int, policy_m
     assert learner.poll() is None, process_manager.output(learner)
 
 
-@pytest.mark.parametrize(("modules", "override", "named"), [
-    (2, "joint_names:=[tendon_1, tendon_2, tendon_3]",
-     ["parameter 'joint_names' ['tendon_1', 'tendon_2', 'tendon_3'] does not match the arm",
-      LAYOUT.describe(), "modules = 2", str(LAYOUT.joint_names)]),
-    (1, "joint_names:=[tendon_1, tendon_2, tendon_3, tendon_4, tendon_5, tendon_6]",
-     ["parameter 'joint_names'", "does not match the arm", ArmLayout.uniform(1).describe(), "modules = 1",
-      "['tendon_1', 'tendon_2', 'tendon_3'] (in any order)"]),
-    (2, "ids:=[1, 2, 3]", ["parameter 'ids' needs 6 values"]),
-])
-def test_motor_node_refuses_motor_lists_of_another_layout(modules: int, override: str, named: list[str],
-                                                          process_manager: helpers.ProcessManager,
-                                                          install_dir: Path, env: dict[str, str],
-                                                          tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("modules", "override", "named"),
+    [
+        (
+            2,
+            "joint_names:=[tendon_1, tendon_2, tendon_3]",
+            [
+                "parameter 'joint_names' ['tendon_1', 'tendon_2', 'tendon_3'] does not match the arm",
+                LAYOUT.describe(),
+                "modules = 2",
+                str(LAYOUT.joint_names),
+            ],
+        ),
+        (
+            1,
+            "joint_names:=[tendon_1, tendon_2, tendon_3, tendon_4, tendon_5, tendon_6]",
+            [
+                "parameter 'joint_names'",
+                "does not match the arm",
+                ArmLayout.uniform(1).describe(),
+                "modules = 1",
+                "['tendon_1', 'tendon_2', 'tendon_3'] (in any order)",
+            ],
+        ),
+        (2, "ids:=[1, 2, 3]", ["parameter 'ids' needs 6 values"]),
+    ],
+)
+def test_motor_node_refuses_motor_lists_of_another_layout(
+    modules: int,
+    override: str,
+    named: list[str],
+    process_manager: helpers.ProcessManager,
+    install_dir: Path,
+    env: dict[str, str],
+    tmp_path: Path,
+) -> None:
     # A real six-motor bus, so only the layout in the parameters is wrong.
     dxl = tmp_path / "dxl"
-    rig = process_manager.start([str(executable(install_dir, "softarm_drivers", "pcc_rig_emulator")),
-                                 "--dynamixel-link", str(dxl), "--trakstar-link", str(tmp_path / "trakstar"),
-                                 "--modules", "2"], env)
+    rig = process_manager.start(
+        [
+            str(executable(install_dir, "softarm_drivers", "pcc_rig_emulator")),
+            "--dynamixel-link",
+            str(dxl),
+            "--trakstar-link",
+            str(tmp_path / "trakstar"),
+            "--modules",
+            "2",
+        ],
+        env,
+    )
     wait_ready(process_manager, rig, "pcc rig ready")
-    motor = process_manager.start([str(executable(install_dir, "softarm_drivers", "motor_node")), "--ros-args",
-                                   "--params-file", str(config(install_dir, "softarm_drivers", "motor.yaml")),
-                                   "-p", f"port:={dxl}", "-p", f"modules:={modules}", "-p", override], env)
+    motor = process_manager.start(
+        [
+            str(executable(install_dir, "softarm_drivers", "motor_node")),
+            "--ros-args",
+            "--params-file",
+            str(config(install_dir, "softarm_drivers", "motor.yaml")),
+            "-p",
+            f"port:={dxl}",
+            "-p",
+            f"modules:={modules}",
+            "-p",
+            override,
+        ],
+        env,
+    )
     code, out = wait_exit(process_manager, motor)
     assert code == 2, out
     assert "bad parameters, not starting" in out, out
@@ -297,23 +450,38 @@ def test_motor_node_refuses_motor_lists_of_another_layout(modules: int, override
         assert text in out, (text, out)
 
 
-@pytest.mark.parametrize(("package", "node"), [
-    ("softarm_cpg", "cpg_node"), ("softarm_sim", "sim_node"), ("softarm_learner", "learner_node"),
-    ("softarm_drivers", "motor_node"),
-])
-def test_sized_nodes_refuse_zero_modules(package: str, node: str, process_manager: helpers.ProcessManager,
-                                         install_dir: Path, env: dict[str, str]) -> None:
-    proc = process_manager.start([str(executable(install_dir, package, node)), "--ros-args", "-p", "modules:=0"],
-                                 env)
+@pytest.mark.parametrize(
+    ("package", "node"),
+    [
+        ("softarm_cpg", "cpg_node"),
+        ("softarm_sim", "sim_node"),
+        ("softarm_learner", "learner_node"),
+        ("softarm_drivers", "motor_node"),
+    ],
+)
+def test_sized_nodes_refuse_zero_modules(
+    package: str, node: str, process_manager: helpers.ProcessManager, install_dir: Path, env: dict[str, str]
+) -> None:
+    proc = process_manager.start([str(executable(install_dir, package, node)), "--ros-args", "-p", "modules:=0"], env)
     code, out = wait_exit(process_manager, proc)
     assert code == 2, out
     assert "parameter 'modules' is out of range (1, 100)" in out, out
 
 
-def test_the_emulated_rig_refuses_zero_modules(process_manager: helpers.ProcessManager, install_dir: Path,
-                                               env: dict[str, str], tmp_path: Path) -> None:
-    proc = process_manager.start([str(executable(install_dir, "softarm_drivers", "pcc_rig_emulator")),
-                                  "--dynamixel-link", str(tmp_path / "dxl"), "--trakstar-link",
-                                  str(tmp_path / "trakstar"), "--modules", "0"], env)
+def test_the_emulated_rig_refuses_zero_modules(
+    process_manager: helpers.ProcessManager, install_dir: Path, env: dict[str, str], tmp_path: Path
+) -> None:
+    proc = process_manager.start(
+        [
+            str(executable(install_dir, "softarm_drivers", "pcc_rig_emulator")),
+            "--dynamixel-link",
+            str(tmp_path / "dxl"),
+            "--trakstar-link",
+            str(tmp_path / "trakstar"),
+            "--modules",
+            "0",
+        ],
+        env,
+    )
     code, out = wait_exit(process_manager, proc)
     assert code == 2 and "modules must be an integer >= 1" in out, out

@@ -99,11 +99,19 @@ def test_motor_node_killed_with_sigkill_leaves_the_motors_stopped() -> None:
     pytest.importorskip("sensor_msgs.msg")  # needs the ROS environment
     from sensor_msgs.msg import JointState
 
-    emu = DynamixelEmulator(IDS, initial_positions=TMAP.to_ticks([0.005, 0.005, 0.005]).tolist(),
-                            lag_tau=0.02).start()
+    emu = DynamixelEmulator(IDS, initial_positions=TMAP.to_ticks([0.005, 0.005, 0.005]).tolist(), lag_tau=0.02).start()
     probe = RosProbe("watchdog_test_probe")
-    node = NodeProcess("motor_node", {"port": emu.link_path, "max_speed": 0.01, "control_rate": 50.0,
-                                      "bus_watchdog_ms": 100, "latency_timer": 40.0, "command_timeout": 5.0})
+    node = NodeProcess(
+        "motor_node",
+        {
+            "port": emu.link_path,
+            "max_speed": 0.01,
+            "control_rate": 50.0,
+            "bus_watchdog_ms": 100,
+            "latency_timer": 40.0,
+            "command_timeout": 5.0,
+        },
+    )
     pub = probe.node.create_publisher(JointState, "/softarm/cpg/command", 10)
 
     def command() -> None:
@@ -121,8 +129,11 @@ def test_motor_node_killed_with_sigkill_leaves_the_motors_stopped() -> None:
         node.proc.kill()
         node.proc.wait(5.0)
         killed = time.monotonic()
-        wait_for(lambda: emu.bus_watchdog() == [dp.BUS_WATCHDOG_TRIPPED] * 3, 2.0,
-                 "the watchdog to stop the motors after kill -9")
+        wait_for(
+            lambda: emu.bus_watchdog() == [dp.BUS_WATCHDOG_TRIPPED] * 3,
+            2.0,
+            "the watchdog to stop the motors after kill -9",
+        )
         tripped_after = time.monotonic() - killed
         stopped = emu.present_positions()
         time.sleep(0.3)  # lag 20 ms: a servo still following would move well over a tick here

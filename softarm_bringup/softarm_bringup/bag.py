@@ -48,8 +48,19 @@ def _offered_qos() -> list[Any]:
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
     zero = QosTime(0, 0)
-    return [Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE, zero, zero,
-                QosLiveliness.AUTOMATIC, zero, False)]
+    return [
+        Qos(
+            QosHistory.KEEP_LAST,
+            10,
+            QosReliability.RELIABLE,
+            QosDurability.VOLATILE,
+            zero,
+            zero,
+            QosLiveliness.AUTOMATIC,
+            zero,
+            False,
+        )
+    ]
 
 
 class BagRecorder:
@@ -79,8 +90,12 @@ class BagRecorder:
         self.path = None if path is None else Path(path)
         self.counts: dict[str, int] = {}
         callbacks = dict(on_message or {})
-        qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            depth=depth,
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
         self._subs = []
         connections: dict[str, Any] = {}
         if self.path is not None:
@@ -90,13 +105,13 @@ class BagRecorder:
             self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
             self._writer.open()
         for topic, msg_type in topics.items():
-            sub = node.create_subscription(msg_type, topic, lambda raw, t=topic: self._on_raw(t, raw), qos,
-                                           raw=True)
+            sub = node.create_subscription(msg_type, topic, lambda raw, t=topic: self._on_raw(t, raw), qos, raw=True)
             name = sub.topic_name
             self.counts[topic] = 0
             if self._writer is not None:
-                connections[topic] = self._writer.add_connection(name, type_name(msg_type), typestore=store,
-                                                                 offered_qos_profiles=offered)
+                connections[topic] = self._writer.add_connection(
+                    name, type_name(msg_type), typestore=store, offered_qos_profiles=offered
+                )
             self._subs.append(sub)
         self._connections = connections
         self._callbacks = callbacks
@@ -153,6 +168,7 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> dict[str,
 
 # ---------------------------------------------------------------- offline analysis of a recording
 
+
 def stamp_seconds(stamp: Any) -> float:
     """builtin_interfaces/Time (rclpy or rosbags) → float seconds, bit for bit as the estimator node
     computes it (softarm_ros.stamps: integer nanoseconds × 1e-9; sec + nanosec·1e-9 differs in the
@@ -168,8 +184,9 @@ def poses_array(messages: Iterable[Any]) -> tuple[np.ndarray, np.ndarray]:
     return t, p.reshape(-1, 3)
 
 
-def recompute_features(stamps: np.ndarray, positions: np.ndarray, frequency_hz: float,
-                       periods: float = 1.0) -> np.ndarray:
+def recompute_features(
+    stamps: np.ndarray, positions: np.ndarray, frequency_hz: float, periods: float = 1.0
+) -> np.ndarray:
     """What a lock-in estimator_node publishes after each pose: (n, 6) features + settledness,
     NaN rows where it publishes nothing yet. Fed with the header stamps, like the node."""
     est = LockInEstimator(frequency_hz, periods=periods)
@@ -200,8 +217,9 @@ def features_close(a: np.ndarray, b: np.ndarray, amp_tol: float, phase_tol: floa
     return amp & phase
 
 
-def match_published(published: np.ndarray, stamps: np.ndarray, offline: np.ndarray, amp_tol: float = 1e-9,
-                    phase_tol: float = 1e-7) -> FeatureMatch:
+def match_published(
+    published: np.ndarray, stamps: np.ndarray, offline: np.ndarray, amp_tol: float = 1e-9, phase_tol: float = 1e-7
+) -> FeatureMatch:
     """Pair each published features message with the pose it was computed after and compare.
 
     ``published`` rows are what estimator_node sends: (Ax, Ay, Az, φYX, φZX, settledness, stamp),

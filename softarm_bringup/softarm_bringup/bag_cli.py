@@ -72,8 +72,7 @@ def print_info(path: Path, out: Any = None) -> None:
     if s["start_ns"] is None:
         print("messages: 0", file=out)
     else:
-        print(f"duration: {s['duration_s']:.3f} s ({s['start_ns'] * 1e-9:.3f} .. {s['end_ns'] * 1e-9:.3f} s)",
-              file=out)
+        print(f"duration: {s['duration_s']:.3f} s ({s['start_ns'] * 1e-9:.3f} .. {s['end_ns'] * 1e-9:.3f} s)", file=out)
         print(f"messages: {s['messages']}", file=out)
     width = max([len(t) for t, _, _ in s["topics"]] + [5])
     print(f"{'topic':<{width}}  {'count':>7}  type", file=out)
@@ -110,19 +109,22 @@ def feature_table(t: np.ndarray, offline: np.ndarray, published: np.ndarray | No
             continue
         next_t = t[i] + step_s
         f = offline[i]
-        line = (f"{t[i]:9.3f}  {1e3 * f[0]:7.2f} {1e3 * f[1]:7.2f} {1e3 * f[2]:7.2f} "
-                f"{math.degrees(f[3]):7.1f} {math.degrees(f[4]):7.1f} {f[5]:5.2f}")
+        line = (
+            f"{t[i]:9.3f}  {1e3 * f[0]:7.2f} {1e3 * f[1]:7.2f} {1e3 * f[2]:7.2f} "
+            f"{math.degrees(f[3]):7.1f} {math.degrees(f[4]):7.1f} {f[5]:5.2f}"
+        )
         if published is not None and len(published):
             j = int(np.argmin(np.abs(published[:, 6] - t[i])))
             p = published[j]
-            line += (f"  | {' ' * 10}{1e3 * p[0]:7.2f} {1e3 * p[1]:7.2f} {1e3 * p[2]:7.2f} "
-                     f"{math.degrees(p[3]):7.1f} {math.degrees(p[4]):7.1f}")
+            line += (
+                f"  | {' ' * 10}{1e3 * p[0]:7.2f} {1e3 * p[1]:7.2f} {1e3 * p[2]:7.2f} "
+                f"{math.degrees(p[3]):7.1f} {math.degrees(p[4]):7.1f}"
+            )
         lines.append(line)
     return lines
 
 
-def plot_features(t: np.ndarray, offline: np.ndarray, published: np.ndarray | None, path: Path,
-                  title: str) -> None:
+def plot_features(t: np.ndarray, offline: np.ndarray, published: np.ndarray | None, path: Path, title: str) -> None:
     """Amplitudes (mm), phases (deg) and settledness over stamp time: recomputed lines, published dots."""
     import matplotlib
 
@@ -140,11 +142,13 @@ def plot_features(t: np.ndarray, offline: np.ndarray, published: np.ndarray | No
     if published is not None and len(published):
         tp = published[:, 6] - t0
         for k in range(3):
-            axes[0].plot(tp, 1e3 * published[:, k], ".", color=colours[k], ms=3, label=f"{('Ax', 'Ay', 'Az')[k]} "
-                         "published")
+            axes[0].plot(
+                tp, 1e3 * published[:, k], ".", color=colours[k], ms=3, label=f"{('Ax', 'Ay', 'Az')[k]} published"
+            )
         for k in range(2):
-            axes[1].plot(tp, np.degrees(published[:, 3 + k]), ".", color=colours[k], ms=3,
-                         label=f"{('φYX', 'φZX')[k]} published")
+            axes[1].plot(
+                tp, np.degrees(published[:, 3 + k]), ".", color=colours[k], ms=3, label=f"{('φYX', 'φZX')[k]} published"
+            )
         axes[2].plot(tp, published[:, 5], ".", color="k", ms=3, label="settledness published")
     axes[0].set_ylabel("amplitude (mm)")
     axes[1].set_ylabel("phase (deg)")
@@ -172,8 +176,10 @@ def run_features(args: argparse.Namespace, out: Any = None) -> Path | None:
     pose_msgs = [m for _, m in data.get(pose_topic, [])]
     if not pose_msgs:
         topics = ", ".join(t for t, _, _ in bag_summary(directory)["topics"]) or "none"
-        raise BagError(f"{directory} has no {pose_topic} messages (geometry_msgs/PoseStamped) to replay the "
-                       f"estimator over (its topics: {topics})")
+        raise BagError(
+            f"{directory} has no {pose_topic} messages (geometry_msgs/PoseStamped) to replay the "
+            f"estimator over (its topics: {topics})"
+        )
     t, positions = poses_array(pose_msgs)
     # The estimator needs strictly increasing stamps; receipt order may differ, and a pose
     # received twice (two recorders, a bag of bags) counts once.
@@ -181,40 +187,55 @@ def run_features(args: argparse.Namespace, out: Any = None) -> Path | None:
     positions = positions[first]
     offline = recompute_features(t, positions, args.frequency, periods=args.periods)
     published = published_features(data.get(feature_topic, [])) if feature_topic in data else None
-    print(f"{directory}: {len(t)} poses over {t[-1] - t[0]:.3f} s of stamp time, lock-in at {args.frequency:g} Hz "
-          f"over {args.periods:g} period(s); "
-          + (f"{len(published)} published {feature_topic} messages" if published is not None and len(published)
-             else f"no {feature_topic} in the bag"), file=out)
+    print(
+        f"{directory}: {len(t)} poses over {t[-1] - t[0]:.3f} s of stamp time, lock-in at {args.frequency:g} Hz "
+        f"over {args.periods:g} period(s); "
+        + (
+            f"{len(published)} published {feature_topic} messages"
+            if published is not None and len(published)
+            else f"no {feature_topic} in the bag"
+        ),
+        file=out,
+    )
     for line in feature_table(t, offline, published, args.step):
         print(line, file=out)
     if args.no_plot:
         return None
     plot = args.plot if args.plot is not None else directory.parent / f"{directory.name}-features.png"
     dots = "; dots: published" if published is not None and len(published) else ""
-    plot_features(t, offline, published, plot,
-                  f"{directory.name}: features over time (lines: recomputed offline{dots})")
+    plot_features(
+        t, offline, published, plot, f"{directory.name}: features over time (lines: recomputed offline{dots})"
+    )
     print(f"plot: {plot}", file=out)
     return plot
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="softarm-bag", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="softarm-bag", description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="{info,features}")
-    info = sub.add_parser("info", help="topics, types, message counts and duration",
-                          description="Print the bag's topics with their types and message counts, and its "
-                          "start, end and duration (bag receive time).",
-                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    info = sub.add_parser(
+        "info",
+        help="topics, types, message counts and duration",
+        description="Print the bag's topics with their types and message counts, and its "
+        "start, end and duration (bag receive time).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     info.add_argument("bag", type=Path, help="rosbag2 directory (or the .mcap/.db3 inside it)")
-    feat = sub.add_parser("features", help="replay the estimator over the recorded poses: table and plot",
-                          description="Recompute the features (Ax, Ay, Az, φYX, φZX, settledness) from the bag's "
-                          "tracker/pose with the lock-in estimator, print them every --step seconds of stamp "
-                          "time next to the published estimator/features (when recorded), and plot both.",
-                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    feat = sub.add_parser(
+        "features",
+        help="replay the estimator over the recorded poses: table and plot",
+        description="Recompute the features (Ax, Ay, Az, φYX, φZX, settledness) from the bag's "
+        "tracker/pose with the lock-in estimator, print them every --step seconds of stamp "
+        "time next to the published estimator/features (when recorded), and plot both.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     feat.add_argument("bag", type=Path, help="rosbag2 directory (or the .mcap/.db3 inside it)")
     feat.add_argument("--frequency", type=float, default=1.0, help="CPG frequency the arm ran at, Hz")
-    feat.add_argument("--periods", type=float, default=1.0, help="lock-in window, periods (estimator_node's "
-                      "lockin_periods)")
+    feat.add_argument(
+        "--periods", type=float, default=1.0, help="lock-in window, periods (estimator_node's lockin_periods)"
+    )
     feat.add_argument("--step", type=float, default=1.0, help="table: one line per this much stamp time, s")
     feat.add_argument("--plot", type=Path, help="PNG to write (default: <bag>-features.png beside the bag)")
     feat.add_argument("--no-plot", action="store_true", help="print the table only")

@@ -82,14 +82,16 @@ def _die_with_parent() -> None:
 class Managed:
     """One started process; its output goes to a log file and/or this terminal (prefixed)."""
 
-    def __init__(self, name: str, popen: subprocess.Popen[bytes], log_path: Path | None, log: IO[bytes] | None,
-                 echo: bool) -> None:
+    def __init__(
+        self, name: str, popen: subprocess.Popen[bytes], log_path: Path | None, log: IO[bytes] | None, echo: bool
+    ) -> None:
         self.name, self.popen, self.log_path, self._log = name, popen, log_path, log
         self._lines: deque[str] = deque(maxlen=2000)
         self._pump: threading.Thread | None = None
         if popen.stdout is not None:  # piped: a thread copies it to the log and the terminal
-            self._pump = threading.Thread(target=self._copy, args=(popen.stdout, echo), daemon=True,
-                                          name=f"output-{name}")
+            self._pump = threading.Thread(
+                target=self._copy, args=(popen.stdout, echo), daemon=True, name=f"output-{name}"
+            )
             self._pump.start()
 
     @property
@@ -134,8 +136,7 @@ class Supervisor:
     terminal, each line prefixed with ``[name]`` (``echo``), like ``ros2 launch``.
     """
 
-    def __init__(self, log_dir: Path | None = None, env: Mapping[str, str] | None = None,
-                 echo: bool = False) -> None:
+    def __init__(self, log_dir: Path | None = None, env: Mapping[str, str] | None = None, echo: bool = False) -> None:
         self.log_dir = log_dir
         self.env = None if env is None else dict(env)
         self.echo = echo
@@ -152,9 +153,15 @@ class Supervisor:
         piped = capture and self.echo
         stdout = subprocess.PIPE if piped else fh
         try:
-            popen = subprocess.Popen(list(argv), env=self.env, stdin=subprocess.DEVNULL, stdout=stdout,
-                                     stderr=subprocess.STDOUT if stdout is not None else None,
-                                     start_new_session=True, preexec_fn=_die_with_parent if _PRCTL else None)
+            popen = subprocess.Popen(
+                list(argv),
+                env=self.env,
+                stdin=subprocess.DEVNULL,
+                stdout=stdout,
+                stderr=subprocess.STDOUT if stdout is not None else None,
+                start_new_session=True,
+                preexec_fn=_die_with_parent if _PRCTL else None,
+            )
         except OSError as exc:
             if fh:
                 fh.close()
@@ -170,8 +177,9 @@ class Supervisor:
             if code is not None:
                 raise RigError(f"{m.name} (pid {m.pid}) exited with code {code}; its last output:\n{m.tail()}")
 
-    def wait(self, predicate: Callable[[], Any], timeout: float, what: str | Callable[[], str],
-             interval: float = 0.05) -> Any:
+    def wait(
+        self, predicate: Callable[[], Any], timeout: float, what: str | Callable[[], str], interval: float = 0.05
+    ) -> Any:
         """Poll ``predicate`` until truthy, checking meanwhile that every process still runs."""
         deadline = time.monotonic() + timeout
         while True:
@@ -215,8 +223,9 @@ class Supervisor:
 class Rig(Supervisor):
     """A rig's processes (``config.node_names()``, in start order) under a Supervisor."""
 
-    def __init__(self, config: RigConfig, log_dir: Path | None = None, env: Mapping[str, str] | None = None,
-                 echo: bool = False) -> None:
+    def __init__(
+        self, config: RigConfig, log_dir: Path | None = None, env: Mapping[str, str] | None = None, echo: bool = False
+    ) -> None:
         super().__init__(log_dir, env, echo)
         self.config = config
         self.commands = node_commands(config)
@@ -249,8 +258,15 @@ class Rig(Supervisor):
         self.wait(lambda: not missing(), timeout, lambda: f"{', '.join(missing())} to start")
 
     def describe(self) -> list[dict[str, Any]]:
-        return [{"name": m.name, "pid": m.pid, "log": str(m.log_path) if m.log_path else None,
-                 "exit_code": self.exit_codes.get(m.name)} for m in self.procs]
+        return [
+            {
+                "name": m.name,
+                "pid": m.pid,
+                "log": str(m.log_path) if m.log_path else None,
+                "exit_code": self.exit_codes.get(m.name),
+            }
+            for m in self.procs
+        ]
 
 
 def graph_missing(node: Any, config: RigConfig) -> list[str]:
@@ -258,20 +274,27 @@ def graph_missing(node: Any, config: RigConfig) -> list[str]:
     ns = NAMESPACE
     checks = {
         "sim_node": (lambda: node.count_publishers(f"{ns}/tracker/pose") > 0, "sim_node publishing tracker/pose"),
-        "tracker_node": (lambda: node.count_publishers(f"{ns}/tracker/pose") > 0,
-                         "tracker_node publishing tracker/pose"),
+        "tracker_node": (
+            lambda: node.count_publishers(f"{ns}/tracker/pose") > 0,
+            "tracker_node publishing tracker/pose",
+        ),
         "motor_node": (lambda: node.count_publishers(f"{ns}/joint_states") > 0, "motor_node publishing joint_states"),
         "cpg_node": (lambda: node.count_subscribers(f"{ns}/cpg/params") > 0, "cpg_node subscribed to cpg/params"),
-        "estimator_node": (lambda: node.count_subscribers(f"{ns}/tracker/pose") > 0,
-                           "estimator_node subscribed to tracker/pose"),
-        "learner_node": (lambda: node.count_publishers(f"{ns}/learner/progress") > 0,
-                         "learner_node publishing learner/progress"),
+        "estimator_node": (
+            lambda: node.count_subscribers(f"{ns}/tracker/pose") > 0,
+            "estimator_node subscribed to tracker/pose",
+        ),
+        "learner_node": (
+            lambda: node.count_publishers(f"{ns}/learner/progress") > 0,
+            "learner_node publishing learner/progress",
+        ),
         "marker_node": (lambda: node.count_publishers(f"{ns}/markers") > 0, "marker_node publishing markers"),
     }
     return [what for name, (ok, what) in checks.items() if name in config.node_names() and not ok()]
 
 
 # ---------------------------------------------------------------------------------- softarm-bringup
+
 
 def _yes(text: str) -> bool:
     """A launch-style boolean (true/false, 1/0, yes/no)."""
@@ -294,54 +317,109 @@ def build_parser() -> argparse.ArgumentParser:
         "full ROS 2 Jazzy install (from the same description).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--rig", choices=RIG_NAMES, default=d.rig,
-                   help="sim: the simulator; emulated: the device emulators with the PCC arm under the real "
-                   "drivers; real: the drivers on the serial ports (both wall clock)")
-    p.add_argument("--time-scale", type=float, default=d.time_scale,
-                   help="sim rig: sim seconds per wall second (sim_node publishes /clock, the others use_sim_time); "
-                   "0 = real time on the wall clock")
-    p.add_argument("--policy", type=Path, default=d.policy_file,
-                   help="policy file for learner_node (softarm-experiment writes one)")
-    p.add_argument("--save-file", type=Path, default=d.save_file,
-                   help="where learner_node saves a policy it changed (default: --policy)")
+    p.add_argument(
+        "--rig",
+        choices=RIG_NAMES,
+        default=d.rig,
+        help="sim: the simulator; emulated: the device emulators with the PCC arm under the real "
+        "drivers; real: the drivers on the serial ports (both wall clock)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=d.time_scale,
+        help="sim rig: sim seconds per wall second (sim_node publishes /clock, the others use_sim_time); "
+        "0 = real time on the wall clock",
+    )
+    p.add_argument(
+        "--policy",
+        type=Path,
+        default=d.policy_file,
+        help="policy file for learner_node (softarm-experiment writes one)",
+    )
+    p.add_argument(
+        "--save-file",
+        type=Path,
+        default=d.save_file,
+        help="where learner_node saves a policy it changed (default: --policy)",
+    )
     p.add_argument("--frequency", type=float, default=d.frequency_hz, help="CPG and estimator frequency, Hz")
-    p.add_argument("--fidelity", choices=("kinematic", "realistic"), default=d.fidelity,
-                   help="sim rig: simulator preset")
+    p.add_argument(
+        "--fidelity", choices=("kinematic", "realistic"), default=d.fidelity, help="sim rig: simulator preset"
+    )
     p.add_argument("--seed", type=int, default=d.seed, help="simulator noise and learner exploration seed")
-    p.add_argument("--modules", type=int, default=d.modules,
-                   help="arm modules in series, three tendons each (the policy must be for the same layout)")
-    p.add_argument("--estimator-rate", type=float, default=d.estimator_rate_hz,
-                   help="estimator/features messages per second of stamp time (0 = one per pose)")
-    p.add_argument("--dynamixel-link", default=d.dynamixel_link,
-                   help="emulated rig: the emulated motor bus (motor_node's port)")
-    p.add_argument("--trakstar-link", default=d.trakstar_link,
-                   help="emulated rig: the emulated tracker (tracker_node's port)")
+    p.add_argument(
+        "--modules",
+        type=int,
+        default=d.modules,
+        help="arm modules in series, three tendons each (the policy must be for the same layout)",
+    )
+    p.add_argument(
+        "--estimator-rate",
+        type=float,
+        default=d.estimator_rate_hz,
+        help="estimator/features messages per second of stamp time (0 = one per pose)",
+    )
+    p.add_argument(
+        "--dynamixel-link", default=d.dynamixel_link, help="emulated rig: the emulated motor bus (motor_node's port)"
+    )
+    p.add_argument(
+        "--trakstar-link", default=d.trakstar_link, help="emulated rig: the emulated tracker (tracker_node's port)"
+    )
     p.add_argument("--lag", type=float, default=d.lag_s, help="emulated rig: servo first-order lag, s")
-    p.add_argument("--tracker-noise", type=float, default=d.tracker_noise_m,
-                   help="emulated rig: tracker white position noise (std), m")
+    p.add_argument(
+        "--tracker-noise",
+        type=float,
+        default=d.tracker_noise_m,
+        help="emulated rig: tracker white position noise (std), m",
+    )
     p.add_argument("--tracker-port", default=d.tracker_port, help="real rig: trakSTAR serial port")
     p.add_argument("--motor-port", default=d.motor_port, help="real rig: Dynamixel bus serial port")
-    p.add_argument("--markers", nargs="?", const=True, default=d.markers, type=_yes,
-                   help="also start marker_node (RViz markers on /softarm/markers); `--markers` or `--markers true`")
-    p.add_argument("--nodes", nargs="+", choices=tuple(SPECS),
-                   help="start only these of the rig's nodes (default: all of them)")
+    p.add_argument(
+        "--markers",
+        nargs="?",
+        const=True,
+        default=d.markers,
+        type=_yes,
+        help="also start marker_node (RViz markers on /softarm/markers); `--markers` or `--markers true`",
+    )
+    p.add_argument(
+        "--nodes", nargs="+", choices=tuple(SPECS), help="start only these of the rig's nodes (default: all of them)"
+    )
     p.add_argument("--log-dir", type=Path, help="also write each node's output to LOG_DIR/<node>.log")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's)")
-    p.add_argument("--network", action="store_true",
-                   help="keep the environment's DDS discovery range (default: LOCALHOST, this machine only)")
-    p.add_argument("--print", dest="print_only", action="store_true",
-                   help="only print the equivalent `ros2 run` lines and exit")
+    p.add_argument(
+        "--network",
+        action="store_true",
+        help="keep the environment's DDS discovery range (default: LOCALHOST, this machine only)",
+    )
+    p.add_argument(
+        "--print", dest="print_only", action="store_true", help="only print the equivalent `ros2 run` lines and exit"
+    )
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> RigConfig:
     """The RigConfig of softarm-bringup's options (the launch files: description.config_from_launch)."""
-    return RigConfig(rig=args.rig, time_scale=args.time_scale, policy_file=args.policy, save_file=args.save_file,
-                     frequency_hz=args.frequency, fidelity=args.fidelity, seed=args.seed, modules=args.modules,
-                     estimator_rate_hz=args.estimator_rate, dynamixel_link=args.dynamixel_link,
-                     trakstar_link=args.trakstar_link, lag_s=args.lag, tracker_noise_m=args.tracker_noise,
-                     tracker_port=args.tracker_port, motor_port=args.motor_port, markers=args.markers,
-                     nodes=None if args.nodes is None else tuple(args.nodes))
+    return RigConfig(
+        rig=args.rig,
+        time_scale=args.time_scale,
+        policy_file=args.policy,
+        save_file=args.save_file,
+        frequency_hz=args.frequency,
+        fidelity=args.fidelity,
+        seed=args.seed,
+        modules=args.modules,
+        estimator_rate_hz=args.estimator_rate,
+        dynamixel_link=args.dynamixel_link,
+        trakstar_link=args.trakstar_link,
+        lag_s=args.lag,
+        tracker_noise_m=args.tracker_noise,
+        tracker_port=args.tracker_port,
+        motor_port=args.motor_port,
+        markers=args.markers,
+        nodes=None if args.nodes is None else tuple(args.nodes),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -357,8 +435,11 @@ def main(argv: list[str] | None = None) -> int:
             print(c.ros2_run())
         return 0
     if "learner_node" in config.node_names() and not args.policy.is_file():
-        print(f"softarm-bringup: warning: no policy at {args.policy}: learner_node will refuse requests "
-              f"(train one: softarm-experiment --quick --out {args.policy.parent})", file=sys.stderr)
+        print(
+            f"softarm-bringup: warning: no policy at {args.policy}: learner_node will refuse requests "
+            f"(train one: softarm-experiment --quick --out {args.policy.parent})",
+            file=sys.stderr,
+        )
     env = dds_environment(os.environ, args.domain_id, not args.network)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))  # → the finally below
     # Started in the background (`cmd &`), SIGINT arrives ignored; Ctrl-C must still stop the rig.
@@ -369,10 +450,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"starting {c.name}: {c.ros2_run()}", file=sys.stderr)
         rig.start_nodes()
         rig.wait_started(rig.procs, 60.0)
-        print(f"rig up on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')} "
-              f"({config.rig} rig, "
-              f"{'sim time at up to ' + format(config.time_scale, 'g') + 'x' if config.sim_time else 'real time'})"
-              "; Ctrl-C stops it", file=sys.stderr)
+        print(
+            f"rig up on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')} "
+            f"({config.rig} rig, "
+            f"{'sim time at up to ' + format(config.time_scale, 'g') + 'x' if config.sim_time else 'real time'})"
+            "; Ctrl-C stops it",
+            file=sys.stderr,
+        )
         while True:  # supervise: a dead node takes the rig down, loudly
             rig.check()
             time.sleep(0.5)

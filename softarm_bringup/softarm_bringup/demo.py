@@ -66,41 +66,84 @@ def build_parser() -> argparse.ArgumentParser:
         "further, record the tip trajectories, and write a summary table and plots.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("runs/demo"),
-                   help="output directory: summary.json, trajectories.npz, PNGs, bag/, logs/")
-    p.add_argument("--modules", type=int, default=1, choices=range(1, 11), metavar="N",
-                   help="arm modules in series, three tendons each (1..10)")
-    p.add_argument("--policy", type=Path,
-                   help=f"policy file; its directory must also hold the workspace.npz it was trained on. Trained "
-                   f"(softarm-experiment --modules N) when missing (default: {DEFAULT_POLICY} for one module, "
-                   f"runs/policy-Nmodules/policy.npz for N)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/demo"),
+        help="output directory: summary.json, trajectories.npz, PNGs, bag/, logs/",
+    )
+    p.add_argument(
+        "--modules",
+        type=int,
+        default=1,
+        choices=range(1, 11),
+        metavar="N",
+        help="arm modules in series, three tendons each (1..10)",
+    )
+    p.add_argument(
+        "--policy",
+        type=Path,
+        help=f"policy file; its directory must also hold the workspace.npz it was trained on. Trained "
+        f"(softarm-experiment --modules N) when missing (default: {DEFAULT_POLICY} for one module, "
+        f"runs/policy-Nmodules/policy.npz for N)",
+    )
     p.add_argument("--retrain", action="store_true", help="train the policy even if the file exists")
-    p.add_argument("--train-args", default=DEFAULT_TRAIN_ARGS,
-                   help="options for softarm-experiment when training, as one word: --train-args='--quick --epochs 2'; "
-                   "--train-args='' for the paper's default budget (~1.5 min on a free core)")
+    p.add_argument(
+        "--train-args",
+        default=DEFAULT_TRAIN_ARGS,
+        help="options for softarm-experiment when training, as one word: --train-args='--quick --epochs 2'; "
+        "--train-args='' for the paper's default budget (~1.5 min on a free core)",
+    )
     p.add_argument("--targets", type=int, default=5, help="number of held-out (SD2) targets to reproduce")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seed for choosing targets, for training, for the simulator and the learner's exploration")
-    p.add_argument("--time-scale", type=float, default=10.0,
-                   help="sim seconds per wall second (sim_node owns /clock); 0 = real time on the wall clock")
-    p.add_argument("--learn-iterations", type=int, default=10,
-                   help="budget of one learn request on the worst reproduced target (0 = no learn request)")
-    p.add_argument("--learn-tolerance", type=float, default=0.02,
-                   help="the learn request stops below this error (or half the error it starts from, if lower)")
-    p.add_argument("--record-periods", type=float, default=2.0,
-                   help="keep recording this many CPG periods after each response (the plotted steady window)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed for choosing targets, for training, for the simulator and the learner's exploration",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=10.0,
+        help="sim seconds per wall second (sim_node owns /clock); 0 = real time on the wall clock",
+    )
+    p.add_argument(
+        "--learn-iterations",
+        type=int,
+        default=10,
+        help="budget of one learn request on the worst reproduced target (0 = no learn request)",
+    )
+    p.add_argument(
+        "--learn-tolerance",
+        type=float,
+        default=0.02,
+        help="the learn request stops below this error (or half the error it starts from, if lower)",
+    )
+    p.add_argument(
+        "--record-periods",
+        type=float,
+        default=2.0,
+        help="keep recording this many CPG periods after each response (the plotted steady window)",
+    )
     p.add_argument("--request-timeout", type=float, default=120.0, help="wall seconds allowed per request")
     p.add_argument("--startup-timeout", type=float, default=60.0, help="wall seconds allowed for the rig to come up")
     p.add_argument("--no-bag", action="store_true", help="do not write the rosbag2 (MCAP) recording OUT/bag")
-    p.add_argument("--domain-id", type=int,
-                   help="ROS_DOMAIN_ID of the rig (default: the environment's, else one derived from the pid, so "
-                   "two demos on one machine do not meet)")
-    p.add_argument("--network", action="store_true",
-                   help="keep the environment's DDS discovery range (default: LOCALHOST, this machine only)")
+    p.add_argument(
+        "--domain-id",
+        type=int,
+        help="ROS_DOMAIN_ID of the rig (default: the environment's, else one derived from the pid, so "
+        "two demos on one machine do not meet)",
+    )
+    p.add_argument(
+        "--network",
+        action="store_true",
+        help="keep the environment's DDS discovery range (default: LOCALHOST, this machine only)",
+    )
     return p
 
 
 # ------------------------------------------------------------------------------------ the policy
+
 
 def own_dds_scope(domain_id: int | None = None, localhost_only: bool = True) -> dict[str, str]:
     """Give this process (and what it starts) a DDS scope: ``domain_id``, else the environment's
@@ -114,13 +157,13 @@ def own_dds_scope(domain_id: int | None = None, localhost_only: bool = True) -> 
     return env
 
 
-def trained_policy(policy: Path, seed: int, env: dict[str, str], modules: int = 1,
-                   train_args: str = "--quick") -> Path:
+def trained_policy(policy: Path, seed: int, env: dict[str, str], modules: int = 1, train_args: str = "--quick") -> Path:
     """``policy``, trained first (softarm-experiment ``train_args``) when the file is missing."""
     trainer = Supervisor(env=env)
     try:
-        return ensure_policy(argparse.Namespace(policy=policy, retrain=False, seed=seed, modules=modules,
-                                                train_args=train_args), trainer)
+        return ensure_policy(
+            argparse.Namespace(policy=policy, retrain=False, seed=seed, modules=modules, train_args=train_args), trainer
+        )
     finally:
         trainer.stop()
 
@@ -131,8 +174,18 @@ def ensure_policy(args: argparse.Namespace, supervisor: Supervisor) -> Path:
     if policy.is_file() and not args.retrain:
         return policy
     out = policy.parent
-    cmd = [sys.executable, "-m", "softarm_experiment.cli", "--out", str(out), "--seed", str(args.seed),
-           "--modules", str(args.modules), *shlex.split(args.train_args)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "softarm_experiment.cli",
+        "--out",
+        str(out),
+        "--seed",
+        str(args.seed),
+        "--modules",
+        str(args.modules),
+        *shlex.split(args.train_args),
+    ]
     why = "retraining (--retrain)" if policy.is_file() else f"no policy at {policy}"
     log(f"{why}: training one with `softarm-experiment {' '.join(cmd[3:])}`")
     proc = supervisor.start("softarm-experiment", cmd, capture=False)
@@ -163,6 +216,7 @@ def load_targets(workspace: Path, n: int, seed: int) -> Targets:
 
 
 # --------------------------------------------------------------------------------- the ROS side
+
 
 @dataclass
 class Row:
@@ -209,8 +263,11 @@ class GraphClient:
         self._rclpy = rclpy
         # On sim time the node clock follows /clock: "now" stays right even when the pose queue
         # runs behind, and the bag's timestamps are sim time (ros2 bag record --use-sim-time).
-        self.node = rclpy.create_node(f"softarm_demo_{os.getpid()}", namespace=NAMESPACE,
-                                      parameter_overrides=[Parameter("use_sim_time", value=sim_time)])
+        self.node = rclpy.create_node(
+            f"softarm_demo_{os.getpid()}",
+            namespace=NAMESPACE,
+            parameter_overrides=[Parameter("use_sim_time", value=sim_time)],
+        )
         self._lock = threading.Lock()
         self._stamps: list[float] = []
         self._positions: list[tuple[float, float, float]] = []
@@ -218,8 +275,11 @@ class GraphClient:
         self._deserialize = lambda raw: deserialize_message(raw, PoseStamped)
         topics = {POSE_TOPIC: PoseStamped}
         if bag_path is not None:  # the rest of what `ros2 bag record` would take in the demo
-            topics |= {"cpg/params": Float64MultiArray, "estimator/features": Float64MultiArray,
-                       "learner/progress": DiagnosticStatus}
+            topics |= {
+                "cpg/params": Float64MultiArray,
+                "estimator/features": Float64MultiArray,
+                "learner/progress": DiagnosticStatus,
+            }
         self.recorder = BagRecorder(self.node, bag_path, topics, on_message={POSE_TOPIC: self._on_pose})
         self.node.create_subscription(DiagnosticStatus, "learner/progress", self._on_progress, 100)
         self.client = self.node.create_client(SetTarget, "learner/set_target")
@@ -252,8 +312,10 @@ class GraphClient:
         # One line per finished learn iteration (the next one's start repeats its error).
         if v.get("mode") == "learn" and v.get("error") not in (None, "", "nan") and key != self._last_progress:
             self._last_progress = key
-            log(f"    learn request #{v.get('request')} iteration {v.get('iteration')}/{v.get('max_iterations')}: "
-                f"error {float(v['error']):.4f}, σ {float(v.get('sigma', 'nan')):.3g} ({v.get('state')})")
+            log(
+                f"    learn request #{v.get('request')} iteration {v.get('iteration')}/{v.get('max_iterations')}: "
+                f"error {float(v['error']):.4f}, σ {float(v.get('sigma', 'nan')):.3g} ({v.get('state')})"
+            )
 
     def now(self) -> float:
         """The node clock, s (sim time on a sim-time rig; 0 before the first /clock)."""
@@ -275,15 +337,31 @@ class GraphClient:
             return np.array(self._stamps), np.array(self._positions).reshape(-1, 3)
 
     def wait_ready(self, rig: Rig, timeout: float) -> None:
-        rig.wait(lambda: self.client.service_is_ready() and not graph_missing(self.node, rig.config)
-                 and self._stamps and self.now() > 0, timeout,
-                 lambda: f"the rig to come up (missing: {', '.join(graph_missing(self.node, rig.config)) or 'poses'})")
+        rig.wait(
+            lambda: (
+                self.client.service_is_ready()
+                and not graph_missing(self.node, rig.config)
+                and self._stamps
+                and self.now() > 0
+            ),
+            timeout,
+            lambda: f"the rig to come up (missing: {', '.join(graph_missing(self.node, rig.config)) or 'poses'})",
+        )
 
     def call(self, row: Row, rig: Rig, timeout: float, *, max_iterations: int = 0, tolerance: float = 0.0) -> None:
         """Send row's target in row.mode, wait for the response, fill in the row."""
         ax, ay, az, pyx, pzx = (float(v) for v in row.target)
-        req = self._srv.Request(amplitude_x=ax, amplitude_y=ay, amplitude_z=az, phase_yx=pyx, phase_zx=pzx,
-                                mode=row.mode, max_iterations=max_iterations, tolerance=tolerance, wait=True)
+        req = self._srv.Request(
+            amplitude_x=ax,
+            amplitude_y=ay,
+            amplitude_z=az,
+            phase_yx=pyx,
+            phase_zx=pzx,
+            mode=row.mode,
+            max_iterations=max_iterations,
+            tolerance=tolerance,
+            wait=True,
+        )
         row.t_start = self.now()
         wall0 = time.monotonic()
         future = self.client.call_async(req)
@@ -306,6 +384,7 @@ class GraphClient:
 
 # ------------------------------------------------------------------------------------ outputs
 
+
 def log(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
@@ -319,13 +398,17 @@ def _deg(v: np.ndarray) -> str:
 
 
 def format_table(rows: list[Row]) -> str:
-    head = (f"{'#':>2} {'request':<26} {'SD':>5}  {'target Ax Ay Az mm':<17} {'φYX φZX °':<15}  "
-            f"{'achieved Ax Ay Az':<17} {'φYX φZX °':<15}  {'error':>6} {'iters':>5} {'wall s':>6} {'sim s':>6}")
+    head = (
+        f"{'#':>2} {'request':<26} {'SD':>5}  {'target Ax Ay Az mm':<17} {'φYX φZX °':<15}  "
+        f"{'achieved Ax Ay Az':<17} {'φYX φZX °':<15}  {'error':>6} {'iters':>5} {'wall s':>6} {'sim s':>6}"
+    )
     lines = [head, "-" * len(head)]
     for i, r in enumerate(rows, 1):
-        lines.append(f"{i:>2} {r.label:<26} {r.sd_index:>5}  {_mm(r.target[:3]):<17} {_deg(r.target[3:]):<15}  "
-                     f"{_mm(r.achieved[:3]):<17} {_deg(r.achieved[3:]):<15}  {r.error:6.4f} {r.iterations:>5} "
-                     f"{r.wall_s:6.2f} {r.sim_s:6.2f}" + ("" if r.success else f"  FAILED: {r.message}"))
+        lines.append(
+            f"{i:>2} {r.label:<26} {r.sd_index:>5}  {_mm(r.target[:3]):<17} {_deg(r.target[3:]):<15}  "
+            f"{_mm(r.achieved[:3]):<17} {_deg(r.achieved[3:]):<15}  {r.error:6.4f} {r.iterations:>5} "
+            f"{r.wall_s:6.2f} {r.sim_s:6.2f}" + ("" if r.success else f"  FAILED: {r.message}")
+        )
     repro = [r.error for r in rows if r.mode == "reproduce" and "after learn" not in r.label and r.success]
     if repro:
         lines.append(f"mean reproduce error over {len(repro)} held-out targets: {np.mean(repro):.4f}")
@@ -334,8 +417,9 @@ def format_table(rows: list[Row]) -> str:
 
 def fundamental_phase(t: np.ndarray, y: np.ndarray, omega: float) -> float:
     """ϕ of y(t) ≈ m + A cos(ωt + ϕ) + second harmonic (least squares over whole periods)."""
-    design = np.column_stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t),
-                              np.cos(2 * omega * t), np.sin(2 * omega * t)])
+    design = np.column_stack(
+        [np.ones_like(t), np.cos(omega * t), np.sin(omega * t), np.cos(2 * omega * t), np.sin(2 * omega * t)]
+    )
     coef = np.linalg.lstsq(design, y, rcond=None)[0]
     return float(np.angle(coef[1] - 1j * coef[2]))
 
@@ -345,8 +429,9 @@ def align_axis(target: np.ndarray) -> int:
     return 0 if target[0] > 2e-4 else int(np.argmax(target[:3]))
 
 
-def aligned_ideal(action: np.ndarray, t: np.ndarray, recorded: np.ndarray, frequency_hz: float,
-                  axis: int) -> np.ndarray:
+def aligned_ideal(
+    action: np.ndarray, t: np.ndarray, recorded: np.ndarray, frequency_hz: float, axis: int
+) -> np.ndarray:
     """The exact steady tip trajectory of ``action`` at times t, shifted so that its phase on
     ``axis`` matches the recording's (the features' phases are all relative to one axis)."""
     from softarm_core.layout import ArmLayout
@@ -362,8 +447,9 @@ def aligned_ideal(action: np.ndarray, t: np.ndarray, recorded: np.ndarray, frequ
     return np.column_stack([np.interp(s, grid, ideal[:, k], period=period) for k in range(3)])
 
 
-def plot_row(row: Row, t: np.ndarray, p: np.ndarray, frequency_hz: float, path: Path,
-             clock: str = "sim") -> dict[str, float]:
+def plot_row(
+    row: Row, t: np.ndarray, p: np.ndarray, frequency_hz: float, path: Path, clock: str = "sim"
+) -> dict[str, float]:
     """One PNG: x/y/z against time over the steady window and a 3-D view; returns the RMS gaps."""
     import matplotlib
 
@@ -416,8 +502,9 @@ def record_joint_states(node: Any, log_to: list[tuple[float, list[float]]]) -> N
 _GL: list[bool] = []  # whether offscreen GL works, found out once per run
 
 
-def twin_picture(row: Row, joints: list[tuple[float, list[float]]], tip_path: np.ndarray, policy: Policy,
-                 path: Path) -> dict[str, Any]:
+def twin_picture(
+    row: Row, joints: list[tuple[float, list[float]]], tip_path: np.ndarray, policy: Policy, path: Path
+) -> dict[str, Any]:
     """A PNG of the MuJoCo twin held at the tendon shortenings of the request's last recorded
     joint_states, with the recorded steady tip path as a red line (MUJOCO_GL=egl, or osmesa);
     where no GL can be had, one log line and nothing else."""
@@ -447,13 +534,26 @@ def row_json(row: Row, extra: dict[str, Any]) -> dict[str, Any]:
     def num(x: float) -> float | None:
         return float(x) if math.isfinite(x) else None
 
-    return {"label": row.label, "mode": row.mode, "sd_index": row.sd_index, "target": floats(row.target),
-            "achieved": floats(row.achieved), "error": num(row.error), "iterations": row.iterations,
-            "success": row.success, "message": row.message, "cpg_params": floats(row.cpg_params),
-            "sd_action": floats(row.sd_action), "wall_s": num(row.wall_s), "sim_s": num(row.sim_s), **extra}
+    return {
+        "label": row.label,
+        "mode": row.mode,
+        "sd_index": row.sd_index,
+        "target": floats(row.target),
+        "achieved": floats(row.achieved),
+        "error": num(row.error),
+        "iterations": row.iterations,
+        "success": row.success,
+        "message": row.message,
+        "cpg_params": floats(row.cpg_params),
+        "sd_action": floats(row.sd_action),
+        "wall_s": num(row.wall_s),
+        "sim_s": num(row.sim_s),
+        **extra,
+    }
 
 
 # --------------------------------------------------------------------------------------- main
+
 
 def _raise_exit(signum: int, _frame: Any) -> None:
     raise SystemExit(128 + signum)  # SIGTERM → the same cleanup as Ctrl-C
@@ -475,26 +575,38 @@ def run(args: argparse.Namespace) -> int:
         targets = load_targets(policy_path.parent / "workspace.npz", args.targets, args.seed)
         frequency = float(policy.metadata.get("frequency_hz", 1.0))
         if policy.layout.n_modules != args.modules:
-            raise RigError(f"{policy_path} is a policy for {policy.layout.describe()}, not {args.modules} module(s): "
-                           f"--retrain, or give --policy of a {args.modules}-module policy")
-        config = RigConfig(time_scale=args.time_scale, policy_file=policy_path,
-                           save_file=out / "policy_after_learn.npz", frequency_hz=frequency, seed=args.seed,
-                           modules=args.modules)
+            raise RigError(
+                f"{policy_path} is a policy for {policy.layout.describe()}, not {args.modules} module(s): "
+                f"--retrain, or give --policy of a {args.modules}-module policy"
+            )
+        config = RigConfig(
+            time_scale=args.time_scale,
+            policy_file=policy_path,
+            save_file=out / "policy_after_learn.npz",
+            frequency_hz=frequency,
+            seed=args.seed,
+            modules=args.modules,
+        )
         rig = Rig(config, out / "logs", env)
         rig.start_nodes(args.startup_timeout)
         write_json(out / "processes.json", {"demo_pid": os.getpid(), "processes": rig.describe()})
-        log(f"rig starting on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}: "
+        log(
+            f"rig starting on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}: "
             + ", ".join(f"{m.name} (pid {m.pid})" for m in rig.procs)
             + (f"; sim time at up to {args.time_scale:g}x" if config.sim_time else "; real time")
-            + f"; logs in {out / 'logs'}")
+            + f"; logs in {out / 'logs'}"
+        )
         shutil.rmtree(scratch, ignore_errors=True)
         scratch.mkdir()
         (out / "policy_after_learn.npz").unlink(missing_ok=True)  # only this run's learning counts
         for old in out.glob("target_*.png"):
             old.unlink()
         joint_log: list[tuple[float, list[float]]] = []  # joint_states, for the twin pictures
-        graph = GraphClient(None if args.no_bag else scratch / "bag", config.sim_time,
-                            setup=lambda node: record_joint_states(node, joint_log))
+        graph = GraphClient(
+            None if args.no_bag else scratch / "bag",
+            config.sim_time,
+            setup=lambda node: record_joint_states(node, joint_log),
+        )
         graph.wait_ready(rig, args.startup_timeout)
         log(f"rig up after {time.monotonic() - wall0:.1f} s; {args.targets} held-out targets, policy {policy_path}")
         warm_up(graph, rig, targets, args, frequency)
@@ -504,24 +616,31 @@ def run(args: argparse.Namespace) -> int:
             row = Row(f"reproduce target {i}", "reproduce", int(j), target, action)
             run_request(graph, rig, row, args, frequency)
             rows.append(row)
-            log(f"[{i}/{n}] {row.label}: error {row.error:.4f} ({row.message}; {row.wall_s:.2f} s wall, "
-                f"{row.sim_s:.2f} s {'sim' if config.sim_time else 'wall'})")
+            log(
+                f"[{i}/{n}] {row.label}: error {row.error:.4f} ({row.message}; {row.wall_s:.2f} s wall, "
+                f"{row.sim_s:.2f} s {'sim' if config.sim_time else 'wall'})"
+            )
         done = [r for r in rows if r.success]
         if args.learn_iterations > 0 and done:
             worst = max(done, key=lambda r: r.error)
             k = rows.index(worst) + 1
             # Below the error it starts from, or there is nothing to learn.
             tolerance = min(args.learn_tolerance, 0.5 * worst.error)
-            row = Row(f"learn target {k} (≤{args.learn_iterations} it.)", "learn", worst.sd_index, worst.target,
-                      worst.sd_action)
-            log(f"learn mode on target {k} (error {worst.error:.4f}): up to {args.learn_iterations} iterations, "
-                f"tolerance {tolerance:.4g}")
-            run_request(graph, rig, row, args, frequency, max_iterations=args.learn_iterations,
-                        tolerance=tolerance)
+            row = Row(
+                f"learn target {k} (≤{args.learn_iterations} it.)",
+                "learn",
+                worst.sd_index,
+                worst.target,
+                worst.sd_action,
+            )
+            log(
+                f"learn mode on target {k} (error {worst.error:.4f}): up to {args.learn_iterations} iterations, "
+                f"tolerance {tolerance:.4g}"
+            )
+            run_request(graph, rig, row, args, frequency, max_iterations=args.learn_iterations, tolerance=tolerance)
             rows.append(row)
             log(f"    {row.message}")
-            again = Row(f"reproduce {k} after learn", "reproduce", worst.sd_index, worst.target,
-                        worst.sd_action)
+            again = Row(f"reproduce {k} after learn", "reproduce", worst.sd_index, worst.target, worst.sd_action)
             run_request(graph, rig, again, args, frequency)
             rows.append(again)
             log(f"    reproduce after learning: error {worst.error:.4f} → {again.error:.4f}")
@@ -536,8 +655,20 @@ def run(args: argparse.Namespace) -> int:
             if final.exists():
                 shutil.rmtree(final)
             os.replace(scratch / "bag", final)
-        return write_outputs(out, args, rows, segments, (t_all, p_all), frequency, policy_path, policy, rig, codes,
-                             time.monotonic() - wall0, joints=joint_log)
+        return write_outputs(
+            out,
+            args,
+            rows,
+            segments,
+            (t_all, p_all),
+            frequency,
+            policy_path,
+            policy,
+            rig,
+            codes,
+            time.monotonic() - wall0,
+            joints=joint_log,
+        )
     except KeyboardInterrupt:
         log("interrupted: stopping every process")
         return 130
@@ -553,14 +684,16 @@ def run(args: argparse.Namespace) -> int:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def run_request(graph: GraphClient, rig: Rig, row: Row, args: argparse.Namespace, frequency: float,
-                **fields: Any) -> None:
+def run_request(
+    graph: GraphClient, rig: Rig, row: Row, args: argparse.Namespace, frequency: float, **fields: Any
+) -> None:
     for attempt in (1, 2):
         graph.call(row, rig, args.request_timeout, **fields)
         # The arm keeps the last action: record a steady window of it after the response.
         until = row.t_response + args.record_periods / frequency
-        rig.wait(lambda u=until: graph.latest_stamp() >= u, args.request_timeout,
-                 f"{args.record_periods:g} periods of poses")
+        rig.wait(
+            lambda u=until: graph.latest_stamp() >= u, args.request_timeout, f"{args.record_periods:g} periods of poses"
+        )
         row.t_end = until
         gap, how = motion_gap(row, graph, args.record_periods, frequency)
         if not row.success or gap <= MOTION_TOLERANCE_M:
@@ -592,10 +725,14 @@ def warm_up(graph: GraphClient, rig: Rig, targets: Targets, args: argparse.Names
             log(f"warm-up: the arm follows the learner's actions (after {attempt} request(s))")
             return
         if time.monotonic() > deadline:
-            raise RigError(f"the arm does not follow learner_node's actions ({how}) after {attempt} warm-up "
-                           "requests: is cpg_node receiving cpg/params?")
-        log(f"warm-up: request {attempt}'s action did not reach the arm ({how}; DDS discovery still in "
-            "progress?); again")
+            raise RigError(
+                f"the arm does not follow learner_node's actions ({how}) after {attempt} warm-up "
+                "requests: is cpg_node receiving cpg/params?"
+            )
+        log(
+            f"warm-up: request {attempt}'s action did not reach the arm ({how}; DDS discovery still in "
+            "progress?); again"
+        )
 
 
 def motion_gap(row: Row, graph: GraphClient, periods: float, frequency: float) -> tuple[float, str]:
@@ -610,10 +747,20 @@ def motion_gap(row: Row, graph: GraphClient, periods: float, frequency: float) -
     return gap, f"{1e3 * gap:.1f} mm RMS off the exact steady state of the applied action"
 
 
-def write_outputs(out: Path, args: argparse.Namespace, rows: list[Row], segments: list[tuple[np.ndarray, np.ndarray]],
-                  everything: tuple[np.ndarray, np.ndarray], frequency: float, policy_path: Path, policy: Policy,
-                  rig: Rig, codes: dict[str, int], wall_s: float,
-                  joints: list[tuple[float, list[float]]] | None = None) -> int:
+def write_outputs(
+    out: Path,
+    args: argparse.Namespace,
+    rows: list[Row],
+    segments: list[tuple[np.ndarray, np.ndarray]],
+    everything: tuple[np.ndarray, np.ndarray],
+    frequency: float,
+    policy_path: Path,
+    policy: Policy,
+    rig: Rig,
+    codes: dict[str, int],
+    wall_s: float,
+    joints: list[tuple[float, list[float]]] | None = None,
+) -> int:
     from softarm_cpg.network import CPGConfig
     from softarm_sim.steady import steady_features
 
@@ -630,8 +777,9 @@ def write_outputs(out: Path, args: argparse.Namespace, rows: list[Row], segments
         steady = t >= row.t_end - args.record_periods / frequency
         if row.success and np.count_nonzero(steady) > 20:
             name = f"target_{k:02d}_{row.mode}.png"
-            extra |= plot_row(row, t[steady], p[steady], frequency, out / name,
-                              "sim" if args.time_scale > 0 else "wall")
+            extra |= plot_row(
+                row, t[steady], p[steady], frequency, out / name, "sim" if args.time_scale > 0 else "wall"
+            )
             extra["plot"] = name
             extra |= twin_picture(row, joints or [], p[steady], policy, out / f"target_{k:02d}_{row.mode}_twin.png")
         table.append(row_json(row, extra))
@@ -640,15 +788,24 @@ def write_outputs(out: Path, args: argparse.Namespace, rows: list[Row], segments
     text = format_table(rows)
     print(text, flush=True)
     summary = {
-        "rows": table, "table": text.splitlines(), "policy": str(policy_path), "time_scale": args.time_scale,
-        "frequency_hz": frequency, "seed": args.seed, "targets": args.targets, "wall_time_s": wall_s,
+        "rows": table,
+        "table": text.splitlines(),
+        "policy": str(policy_path),
+        "time_scale": args.time_scale,
+        "frequency_hz": frequency,
+        "seed": args.seed,
+        "targets": args.targets,
+        "wall_time_s": wall_s,
         "processes": [{**d, "exit_code": codes.get(d["name"])} for d in rig.describe()],
-        "bag": None if args.no_bag else "bag", "learned_policy": "policy_after_learn.npz"
-        if (out / "policy_after_learn.npz").is_file() else None,
+        "bag": None if args.no_bag else "bag",
+        "learned_policy": "policy_after_learn.npz" if (out / "policy_after_learn.npz").is_file() else None,
     }
     write_json(out / "summary.json", summary)
-    log(f"wrote {out}/summary.json, trajectories.npz, {sum('plot' in r for r in table)} PNGs"
-        + ("" if args.no_bag else ", bag/ (rosbag2 MCAP)") + f"; {wall_s:.1f} s in all")
+    log(
+        f"wrote {out}/summary.json, trajectories.npz, {sum('plot' in r for r in table)} PNGs"
+        + ("" if args.no_bag else ", bag/ (rosbag2 MCAP)")
+        + f"; {wall_s:.1f} s in all"
+    )
     return 0 if all(r.success for r in rows) else 1
 
 

@@ -71,13 +71,15 @@ class NodeSpec:
 SPECS: dict[str, NodeSpec] = {
     "sim_node": NodeSpec("softarm_sim", "sim_node", "sim.yaml", "sim_node: "),
     "pcc_rig_emulator": NodeSpec("softarm_drivers", "pcc_rig_emulator", None, "pcc rig ready"),
-    "tracker_node": NodeSpec("softarm_drivers", "tracker_node", "tracker.yaml", "tracker_node started",
-                             after_started=True),
+    "tracker_node": NodeSpec(
+        "softarm_drivers", "tracker_node", "tracker.yaml", "tracker_node started", after_started=True
+    ),
     "motor_node": NodeSpec("softarm_drivers", "motor_node", "motor.yaml", "motor_node started"),
     "cpg_node": NodeSpec("softarm_cpg", "cpg_node", "cpg.yaml", "cpg_node: "),
     "estimator_node": NodeSpec("softarm_estimator", "estimator_node", "estimator.yaml", "estimator_node: "),
-    "learner_node": NodeSpec("softarm_learner", "learner_node", "learner.yaml", "learner_node ready",
-                             after_started=True),
+    "learner_node": NodeSpec(
+        "softarm_learner", "learner_node", "learner.yaml", "learner_node ready", after_started=True
+    ),
     "marker_node": NodeSpec("softarm_bringup", "marker_node", "marker.yaml", "marker_node: "),
 }
 
@@ -153,21 +155,30 @@ def node_parameters(config: RigConfig) -> dict[str, dict[str, Any]]:
     if config.save_file is not None:
         learner["save_file"] = _path(config.save_file)
     params: dict[str, dict[str, Any]] = {
-        "sim_node": {"modules": modules, "publish_clock": sim, "fidelity": config.fidelity, "seed": int(config.seed),
-                     **({"time_scale": float(config.time_scale)} if sim else {})},
+        "sim_node": {
+            "modules": modules,
+            "publish_clock": sim,
+            "fidelity": config.fidelity,
+            "seed": int(config.seed),
+            **({"time_scale": float(config.time_scale)} if sim else {}),
+        },
         "tracker_node": {"port": config.trakstar_link if emulated else config.tracker_port},
         "motor_node": {"port": config.dynamixel_link if emulated else config.motor_port, "modules": modules},
         "cpg_node": {"use_sim_time": sim, "frequency_hz": float(config.frequency_hz), "modules": modules},
-        "estimator_node": {"use_sim_time": sim, "frequency_hz": float(config.frequency_hz),
-                           "publish_rate_hz": float(config.estimator_rate_hz)},
+        "estimator_node": {
+            "use_sim_time": sim,
+            "frequency_hz": float(config.frequency_hz),
+            "publish_rate_hz": float(config.estimator_rate_hz),
+        },
         "learner_node": learner,
         "marker_node": {"use_sim_time": sim, "modules": modules, "frequency_hz": float(config.frequency_hz)},
     }
     params = {n: p for n, p in params.items() if n in RIGS[config.rig] or (n == "marker_node" and config.markers)}
     for name, extra in config.overrides.items():
         if name not in params:
-            raise ValueError(f"overrides for {name!r}, not a ROS node of the {config.rig} rig "
-                             f"(nodes: {', '.join(params)})")
+            raise ValueError(
+                f"overrides for {name!r}, not a ROS node of the {config.rig} rig (nodes: {', '.join(params)})"
+            )
         params[name].update(extra)
     return params
 
@@ -182,12 +193,22 @@ def process_arguments(config: RigConfig) -> dict[str, tuple[str | ShareFile, ...
     """Command lines of the rig's processes that are not ROS nodes."""
     return {
         # The emulator reads the drivers' own parameter files: one tendon map, one static transform.
-        "pcc_rig_emulator": ("--dynamixel-link", config.dynamixel_link, "--trakstar-link", config.trakstar_link,
-                             "--motor-params", config_file("motor_node"),
-                             "--tracker-params", config_file("tracker_node"),
-                             "--modules", str(int(config.modules)),
-                             "--lag", repr(float(config.lag_s)),
-                             "--tracker-noise", repr(float(config.tracker_noise_m))),
+        "pcc_rig_emulator": (
+            "--dynamixel-link",
+            config.dynamixel_link,
+            "--trakstar-link",
+            config.trakstar_link,
+            "--motor-params",
+            config_file("motor_node"),
+            "--tracker-params",
+            config_file("tracker_node"),
+            "--modules",
+            str(int(config.modules)),
+            "--lag",
+            repr(float(config.lag_s)),
+            "--tracker-noise",
+            repr(float(config.tracker_noise_m)),
+        ),
     }
 
 
@@ -208,8 +229,9 @@ def executable_path(package: str, executable: str) -> Path:
     try:
         prefix = Path(get_package_prefix(package))
     except PackageNotFoundError as exc:
-        raise RigError(f"package {package} not found: source ros_ws/install/setup.bash (or run "
-                       f"bash scripts/setup_env.sh)") from exc
+        raise RigError(
+            f"package {package} not found: source ros_ws/install/setup.bash (or run bash scripts/setup_env.sh)"
+        ) from exc
     path = prefix / "lib" / package / executable
     if not os.access(path, os.X_OK):
         raise RigError(f"{path} missing or not executable: rebuild with bash scripts/setup_env.sh")
@@ -263,8 +285,9 @@ class NodeCommand:
             words = [_shell_share(a) if isinstance(a, ShareFile) else shlex.quote(a) for a in self.arguments]
         else:
             args = self.ros_args("YAML")
-            words = [_shell_share(self.params_file) if a == "YAML" and i == 2 else shlex.quote(a)
-                     for i, a in enumerate(args)]
+            words = [
+                _shell_share(self.params_file) if a == "YAML" and i == 2 else shlex.quote(a) for i, a in enumerate(args)
+            ]
         return " ".join([*head, *words])
 
 
@@ -287,17 +310,17 @@ RIG_ARGUMENTS: dict[str, tuple[str, ...]] = {
 }
 ARGUMENT_HELP: dict[str, str] = {
     "time_scale": "sim seconds per wall second (sim_node publishes /clock, the others use_sim_time); "
-                  "0 = real time on the wall clock",
+    "0 = real time on the wall clock",
     "fidelity": "simulator preset: kinematic | realistic",
     "modules": "arm modules in series, three tendons each (sim_node, the emulator, motor_node, cpg_node and "
-               "learner_node are sized by it)",
+    "learner_node are sized by it)",
     "seed": "simulator noise and learner exploration seed",
     "frequency_hz": "CPG and estimator frequency, Hz",
     "estimator_rate_hz": "estimator/features messages per second of stamp time (0 = one per pose)",
     "policy_file": "policy file for learner_node (softarm-experiment writes one); '' = none",
     "save_file": "where learner_node saves a policy it changed ('' = the policy file)",
     "markers": "also start marker_node: the arm as RViz markers on /softarm/markers (rviz2 -d "
-               "share/softarm_bringup/rviz/softarm.rviz)",
+    "share/softarm_bringup/rviz/softarm.rviz)",
     "dynamixel_link": "emulated motor bus (motor_node's port)",
     "trakstar_link": "emulated tracker port (tracker_node's port)",
     "lag_s": "emulated servo first-order lag, s",

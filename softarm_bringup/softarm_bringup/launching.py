@@ -26,11 +26,15 @@ def launch_description(rig: str) -> Any:
     from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, OpaqueFunction
 
-    return LaunchDescription([
-        *(DeclareLaunchArgument(name, default_value=default, description=text)
-          for name, default, text in launch_arguments(rig)),
-        OpaqueFunction(function=rig_actions, args=[rig]),
-    ])
+    return LaunchDescription(
+        [
+            *(
+                DeclareLaunchArgument(name, default_value=default, description=text)
+                for name, default, text in launch_arguments(rig)
+            ),
+            OpaqueFunction(function=rig_actions, args=[rig]),
+        ]
+    )
 
 
 def _share(f: ShareFile) -> Any:
@@ -54,8 +58,13 @@ def launch_action(command: NodeCommand) -> Any:
         return ExecuteProcess(cmd=[exe, *args], name=command.name, **screen)
     from launch_ros.actions import Node
 
-    return Node(package=spec.package, executable=spec.executable, namespace=NAMESPACE.strip("/"),
-                parameters=[_share(command.params_file), dict(command.parameters)], **screen)
+    return Node(
+        package=spec.package,
+        executable=spec.executable,
+        namespace=NAMESPACE.strip("/"),
+        parameters=[_share(command.params_file), dict(command.parameters)],
+        **screen,
+    )
 
 
 def rig_actions(context: Any, rig: str) -> list[Any]:

@@ -39,21 +39,39 @@ IDEAL_SAMPLES = 64
 MAX_PATH_POINTS = 5000  # tip path: a 1 kHz tracker over a 1 Hz period fits; older points are dropped
 
 PARAMS = [
-    Param("modules", 1, "modules of the arm in series (three tendons each; joint names tendon_1..tendon_3N)",
-          (1, 100), read_only=True),
+    Param(
+        "modules",
+        1,
+        "modules of the arm in series (three tendons each; joint names tendon_1..tendon_3N)",
+        (1, 100),
+        read_only=True,
+    ),
     Param("rest_length", 0.25, "module rest length L0, m (as sim_node's)", (0.01, 10.0), read_only=True),
-    Param("actuator_radius", 0.05, "actuator distance d from the backbone, m (as sim_node's)", (0.001, 1.0),
-          read_only=True),
+    Param(
+        "actuator_radius",
+        0.05,
+        "actuator distance d from the backbone, m (as sim_node's)",
+        (0.001, 1.0),
+        read_only=True,
+    ),
     Param("bias", 0.01, "fixed bias shortening b of every actuator, m (as sim_node's)", (0.0, 10.0), read_only=True),
-    Param("frequency_hz", 1.0, "CPG frequency: the tip path covers one period, the ideal path is its steady "
-          "state, Hz", (0.01, 10.0)),
+    Param(
+        "frequency_hz",
+        1.0,
+        "CPG frequency: the tip path covers one period, the ideal path is its steady state, Hz",
+        (0.01, 10.0),
+    ),
     Param("publish_rate_hz", 10.0, "marker arrays per second (steady clock)", (0.1, 100.0), read_only=True),
     Param("points_per_module", 20, "backbone points per module", (1, 1000)),
     Param("line_width", 0.004, "backbone line width, m (paths: half of it)", (0.0001, 0.1)),
 ]
 # (r, g, b, a) per marker namespace
-COLOURS = {"backbone": (0.9, 0.5, 0.1, 1.0), "joints": (0.2, 0.2, 0.2, 1.0), "tip_path": (0.1, 0.4, 0.9, 1.0),
-           "ideal": (0.1, 0.7, 0.2, 0.8)}
+COLOURS = {
+    "backbone": (0.9, 0.5, 0.1, 1.0),
+    "joints": (0.2, 0.2, 0.2, 1.0),
+    "tip_path": (0.1, 0.4, 0.9, 1.0),
+    "ideal": (0.1, 0.7, 0.2, 0.8),
+}
 
 
 class MarkerNode(Node):
@@ -80,10 +98,12 @@ class MarkerNode(Node):
             self.create_subscription(PoseStamped, "tracker/pose", self._on_pose, 100),
             self.create_subscription(Float64MultiArray, "cpg/params", self._on_params, 10),
         ]
-        self._timer = self.create_timer(1.0 / v["publish_rate_hz"], self._publish,
-                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"marker_node: {self._layout.describe()}, {self._pub.topic_name} at "
-                               f"{v['publish_rate_hz']:g}/s in {FRAME}")
+        self._timer = self.create_timer(
+            1.0 / v["publish_rate_hz"], self._publish, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+        self.get_logger().info(
+            f"marker_node: {self._layout.describe()}, {self._pub.topic_name} at {v['publish_rate_hz']:g}/s in {FRAME}"
+        )
 
     def _apply(self, changed: dict) -> None:
         self._values.update(changed)

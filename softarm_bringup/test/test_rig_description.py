@@ -14,8 +14,18 @@ from softarm_bringup.description import RigConfig, ShareFile, node_commands, nod
 pytestmark = pytest.mark.unit
 
 
-@pytest.mark.parametrize(("value", "text"), [(True, "true"), (False, "false"), (10.0, "10.0"), (0.0003, "0.0003"),
-                                             (3, "3"), ("kinematic", "kinematic"), ("/tmp/a b", "/tmp/a b")])
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [
+        (True, "true"),
+        (False, "false"),
+        (10.0, "10.0"),
+        (0.0003, "0.0003"),
+        (3, "3"),
+        ("kinematic", "kinematic"),
+        ("/tmp/a b", "/tmp/a b"),
+    ],
+)
 def test_ros_value(value: object, text: str) -> None:
     assert ros_value(value) == text
 
@@ -32,8 +42,13 @@ def test_every_rig_starts_its_back_end_first_and_the_learner_last() -> None:
 
 def test_sim_time_only_on_the_sim_rig_with_a_time_scale() -> None:
     sim = node_parameters(RigConfig())
-    assert sim["sim_node"] == {"modules": 1, "publish_clock": True, "fidelity": "kinematic", "seed": 0,
-                               "time_scale": 10.0}
+    assert sim["sim_node"] == {
+        "modules": 1,
+        "publish_clock": True,
+        "fidelity": "kinematic",
+        "seed": 0,
+        "time_scale": 10.0,
+    }
     assert all(sim[n]["use_sim_time"] is True for n in d.UPPER_GRAPH)
     wall = node_parameters(RigConfig(time_scale=0.0))
     # (time_scale: the YAML's)
@@ -78,16 +93,20 @@ def test_unknown_rig_and_nodes_are_refused() -> None:
         node_commands(RigConfig(rig="moon"))
     with pytest.raises(ValueError, match="not on the real rig"):
         node_commands(RigConfig(rig="real", nodes=("sim_node",)))
-    assert [c.name for c in node_commands(RigConfig(nodes=("learner_node", "cpg_node")))] == ["cpg_node",
-                                                                                              "learner_node"]
+    assert [c.name for c in node_commands(RigConfig(nodes=("learner_node", "cpg_node")))] == [
+        "cpg_node",
+        "learner_node",
+    ]
 
 
 def test_ros2_run_lines() -> None:
-    cpg, = [c for c in node_commands(RigConfig()) if c.name == "cpg_node"]
-    assert cpg.ros2_run() == ('ros2 run softarm_cpg cpg_node --ros-args --params-file '
-                              '"$(ros2 pkg prefix --share softarm_cpg)/config/cpg.yaml" '
-                              '-p use_sim_time:=true -p frequency_hz:=1.0 -p modules:=1')
-    learner, = [c for c in node_commands(RigConfig(policy_file=Path("/tmp/a b/p.npz"))) if c.name == "learner_node"]
+    (cpg,) = [c for c in node_commands(RigConfig()) if c.name == "cpg_node"]
+    assert cpg.ros2_run() == (
+        "ros2 run softarm_cpg cpg_node --ros-args --params-file "
+        '"$(ros2 pkg prefix --share softarm_cpg)/config/cpg.yaml" '
+        "-p use_sim_time:=true -p frequency_hz:=1.0 -p modules:=1"
+    )
+    (learner,) = [c for c in node_commands(RigConfig(policy_file=Path("/tmp/a b/p.npz"))) if c.name == "learner_node"]
     assert shlex.split(learner.ros2_run())[-1] == "policy_file:=/tmp/a b/p.npz"  # quoted for the shell
     emulator = node_commands(RigConfig(rig="emulated"))[0]
     assert emulator.ros2_run().startswith("ros2 run softarm_drivers pcc_rig_emulator --dynamixel-link /tmp/softarm-dxl")

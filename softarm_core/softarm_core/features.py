@@ -102,8 +102,7 @@ def fundamental_phasors(p: ArrayLike, n_per_period: int) -> NDArray[np.complex12
         raise ValueError(f"n_per_period must be >= 3 to resolve the fundamental, got {n_per_period}")
     if n_samples < n_per_period or n_samples % n_per_period:
         raise ValueError(
-            f"need a whole number of periods: N={n_samples} is not a positive multiple of "
-            f"n_per_period={n_per_period}"
+            f"need a whole number of periods: N={n_samples} is not a positive multiple of n_per_period={n_per_period}"
         )
     return _phasors(p, _fundamental_basis(n_samples, n_per_period))
 

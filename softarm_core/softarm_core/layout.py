@@ -58,8 +58,9 @@ class ArmLayout:
             raise ValueError(f"tendons_per_module must be an integer >= 3, got {t!r}")
 
     @classmethod
-    def uniform(cls, n_modules: int, geometry: ModuleGeometry | None = None,
-                tendons_per_module: int = DEFAULT_TENDONS) -> ArmLayout:
+    def uniform(
+        cls, n_modules: int, geometry: ModuleGeometry | None = None, tendons_per_module: int = DEFAULT_TENDONS
+    ) -> ArmLayout:
         """``n_modules`` identical modules (the ``modules`` parameter of every node)."""
         if isinstance(n_modules, bool) or not isinstance(n_modules, (int, np.integer)) or n_modules < 1:
             raise ValueError(f"modules must be an integer >= 1, got {n_modules!r}")
@@ -111,7 +112,7 @@ class ArmLayout:
     def nominal_phases(self) -> np.ndarray:
         """ψj of the symmetric gait: tendon i of every module at (i − 1)·360°/T, rad, (T·N − 1,)."""
         t = int(self.tendons_per_module)
-        return (2.0 * np.pi * (np.arange(1, self.n_tendons) % t) / t)
+        return 2.0 * np.pi * (np.arange(1, self.n_tendons) % t) / t
 
     def module_of(self, tendon_index: int) -> int:
         """0-based module of a 0-based tendon index."""
@@ -122,11 +123,13 @@ class ArmLayout:
         """Actions as a float array (..., 2·T·N − 1); refuse wrong length, NaN/inf, negative amplitudes."""
         a = np.asarray(actions, dtype=float)
         if a.shape[-1:] != (self.action_size,):
-            raise ValueError(f"an action for {self.describe()} has {self.action_size} components "
-                             f"({self.action_label}), got shape {a.shape}")
+            raise ValueError(
+                f"an action for {self.describe()} has {self.action_size} components "
+                f"({self.action_label}), got shape {a.shape}"
+            )
         if not np.all(np.isfinite(a)):
             raise ValueError("CPG action contains NaN or inf")
-        if np.any(a[..., :self.n_tendons] < 0.0):
+        if np.any(a[..., : self.n_tendons] < 0.0):
             raise ValueError(f"CPG amplitudes A1..A{self.n_tendons} must be >= 0 (tendon shortening, metres)")
         return a
 

@@ -36,17 +36,27 @@ from .network import CPGConfig, CPGNetwork, validate_actions
 
 CONFIG_PARAMS = ("frequency_hz", "alpha", "coupling")
 AMPLITUDE_LIMIT = 0.1  # m: hard bound of the amplitude parameters; max_amplitude is the soft one
-MODULES_PARAM = Param("modules", 1, "modules of the arm in series (three tendons each): 3N oscillators",
-                      (1, 100), read_only=True)
+MODULES_PARAM = Param(
+    "modules", 1, "modules of the arm in series (three tendons each): 3N oscillators", (1, 100), read_only=True
+)
 
 
 def layout_params(layout: ArmLayout) -> list[Param]:
     nominal = np.degrees(layout.nominal_phases())
     return [
-        *(Param(n, 0.0, f"tendon {n.split('_')[1]} amplitude: x oscillates in [0, 2A], m", (0.0, AMPLITUDE_LIMIT))
-          for n in amplitude_params(layout)),
-        *(Param(n, float(round(nominal[k], 9)), f"phase of tendon {n.split('_')[1][:-1]} relative to tendon 1, "
-                "degrees", (-360.0, 360.0)) for k, n in enumerate(phase_params(layout))),
+        *(
+            Param(n, 0.0, f"tendon {n.split('_')[1]} amplitude: x oscillates in [0, 2A], m", (0.0, AMPLITUDE_LIMIT))
+            for n in amplitude_params(layout)
+        ),
+        *(
+            Param(
+                n,
+                float(round(nominal[k], 9)),
+                f"phase of tendon {n.split('_')[1][:-1]} relative to tendon 1, degrees",
+                (-360.0, 360.0),
+            )
+            for k, n in enumerate(phase_params(layout))
+        ),
     ]
 
 
@@ -55,10 +65,18 @@ PARAMS = [
     Param("frequency_hz", 1.0, "CPG frequency ν (the estimator must use the same), Hz", (0.01, 10.0)),
     Param("alpha", 20.0, "amplitude gain α (critically damped, time constant 2/α), 1/s", (0.1, 1000.0)),
     Param("coupling", 3.0, "phase coupling weight w, 1/s", (0.01, 1000.0)),
-    Param("max_amplitude", 0.03, "largest accepted amplitude of any tendon (cpg/params and parameters), m",
-          (0.0, AMPLITUDE_LIMIT)),
-    Param("max_catchup_s", 1.0, "longest clock gap integrated (in sub-steps); a longer jump of the "
-          "clock integrates only this much, s", (0.01, 60.0)),
+    Param(
+        "max_amplitude",
+        0.03,
+        "largest accepted amplitude of any tendon (cpg/params and parameters), m",
+        (0.0, AMPLITUDE_LIMIT),
+    ),
+    Param(
+        "max_catchup_s",
+        1.0,
+        "longest clock gap integrated (in sub-steps); a longer jump of the clock integrates only this much, s",
+        (0.01, 60.0),
+    ),
 ]
 
 
@@ -120,9 +138,7 @@ class CPGNode(Node):
             self._network.config = self._config(self._values)
         if changed.keys() & set(self._action_params):
             self._network.set_action(self._action(self._values))
-        self.get_logger().info(
-            "parameters set: " + ", ".join(f"{n}={self._values[n]:g}" for n in sorted(changed))
-        )
+        self.get_logger().info("parameters set: " + ", ".join(f"{n}={self._values[n]:g}" for n in sorted(changed)))
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_params(self, msg: Float64MultiArray) -> None:
@@ -190,8 +206,10 @@ class CPGNode(Node):
 
     def _describe(self, a: np.ndarray) -> str:
         n = self._layout.n_tendons
-        return (f"A=({', '.join(f'{x * 1e3:.2f}' for x in a[:n])}) mm "
-                f"φ=({', '.join(f'{math.degrees(x):.1f}' for x in a[n:])})°")
+        return (
+            f"A=({', '.join(f'{x * 1e3:.2f}' for x in a[:n])}) mm "
+            f"φ=({', '.join(f'{math.degrees(x):.1f}' for x in a[n:])})°"
+        )
 
 
 def main(args: list[str] | None = None) -> int:

@@ -66,8 +66,10 @@ def validate_actions(actions: np.ndarray, n_oscillators: int | None = None) -> n
         raise ValueError("CPG action must be a vector (A1..An, ψ2..ψn)")
     size = a.shape[-1]
     if n_oscillators is not None and size != 2 * n_oscillators - 1:
-        raise ValueError(f"CPG action for {n_oscillators} oscillators must have {2 * n_oscillators - 1} "
-                         f"components (A1..A{n_oscillators}, ψ2..ψ{n_oscillators}), got shape {a.shape}")
+        raise ValueError(
+            f"CPG action for {n_oscillators} oscillators must have {2 * n_oscillators - 1} "
+            f"components (A1..A{n_oscillators}, ψ2..ψ{n_oscillators}), got shape {a.shape}"
+        )
     n = oscillator_count(size)
     if not np.all(np.isfinite(a)):
         raise ValueError("CPG action contains NaN or inf")
@@ -112,8 +114,9 @@ class CPGNetwork:
     is one vector y = (θ1..n, r1..n, dr1..n) so an RK4 step is a handful of array operations.
     """
 
-    def __init__(self, config: CPGConfig | None = None, action: np.ndarray | None = None,
-                 n_oscillators: int = N_OSCILLATORS) -> None:
+    def __init__(
+        self, config: CPGConfig | None = None, action: np.ndarray | None = None, n_oscillators: int = N_OSCILLATORS
+    ) -> None:
         if n_oscillators < 1:
             raise ValueError(f"a CPG needs at least one oscillator, got {n_oscillators}")
         self.config = config or CPGConfig()
@@ -127,11 +130,13 @@ class CPGNetwork:
             # Start phase-locked so a fresh network needs no phase transient.
             self.theta = phase_offsets(self.action) % TWO_PI
 
-    theta = property(lambda self: self._y[:self.n], lambda self, v: self._y.__setitem__(slice(0, self.n), v))
-    r = property(lambda self: self._y[self.n:2 * self.n],
-                 lambda self, v: self._y.__setitem__(slice(self.n, 2 * self.n), v))
-    dr = property(lambda self: self._y[2 * self.n:],
-                  lambda self, v: self._y.__setitem__(slice(2 * self.n, 3 * self.n), v))
+    theta = property(lambda self: self._y[: self.n], lambda self, v: self._y.__setitem__(slice(0, self.n), v))
+    r = property(
+        lambda self: self._y[self.n : 2 * self.n], lambda self, v: self._y.__setitem__(slice(self.n, 2 * self.n), v)
+    )
+    dr = property(
+        lambda self: self._y[2 * self.n :], lambda self, v: self._y.__setitem__(slice(2 * self.n, 3 * self.n), v)
+    )
 
     @property
     def action(self) -> np.ndarray:
@@ -140,7 +145,7 @@ class CPGNetwork:
     def set_action(self, action: np.ndarray) -> None:
         a = validate_actions(action, self.n)
         psi = phase_offsets(a)
-        self._target_amplitude = a[:self.n].copy()
+        self._target_amplitude = a[: self.n].copy()
         self._bias = psi[None, :] - psi[:, None]  # Φij = ψj − ψi
 
     def set_frequency(self, frequency_hz: float) -> None:
@@ -152,7 +157,7 @@ class CPGNetwork:
 
     def _derivative(self, y: np.ndarray) -> np.ndarray:
         cfg, n = self.config, self.n
-        theta, r, dr = y[:n], y[n:2 * n], y[2 * n:]
+        theta, r, dr = y[:n], y[n : 2 * n], y[2 * n :]
         # [i, j] = θj − θi − Φij; the j = i term is sin(0) = 0.
         coupling = np.sin(theta[None, :] - theta[:, None] - self._bias).sum(axis=1)
         ddr = cfg.alpha * (0.25 * cfg.alpha * (self._target_amplitude - r) - dr)
@@ -169,7 +174,7 @@ class CPGNetwork:
         k4 = self._derivative(y + dt * k3)
         y = y + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         # Wrapping each phase by whole turns leaves every sin(θj − θi − Φij) unchanged.
-        y[:self.n] = np.mod(y[:self.n], TWO_PI)
+        y[: self.n] = np.mod(y[: self.n], TWO_PI)
         self._y = y
         self.time += dt
         return self.outputs()
@@ -178,6 +183,6 @@ class CPGNetwork:
         """Current tendon commands x (m) and their rates dx/dt (m/s)."""
         n = self.n
         dtheta = self._derivative(self._y)[:n]
-        theta, r, dr = self._y[:n], self._y[n:2 * n], self._y[2 * n:]
+        theta, r, dr = self._y[:n], self._y[n : 2 * n], self._y[2 * n :]
         cos_t = np.cos(theta)
         return r * (1.0 + cos_t), dr * (1.0 + cos_t) - r * np.sin(theta) * dtheta

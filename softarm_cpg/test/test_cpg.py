@@ -97,9 +97,15 @@ def test_phase_state_stays_wrapped_over_long_runs():
     assert abs(wrap(net.theta[1] - net.theta[0] - ACTION[3])) < 1e-6
 
 
-@pytest.mark.parametrize("bad", [
-    [np.nan, 0.01, 0.01, 2.0, 4.0], [0.01, np.inf, 0.01, 2.0, 4.0], [-0.01, 0.01, 0.01, 2.0, 4.0], [0.01, 0.01],
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        [np.nan, 0.01, 0.01, 2.0, 4.0],
+        [0.01, np.inf, 0.01, 2.0, 4.0],
+        [-0.01, 0.01, 0.01, 2.0, 4.0],
+        [0.01, 0.01],
+    ],
+)
 def test_bad_actions_are_refused(bad):
     net = CPGNetwork(CPGConfig(), ACTION)
     with pytest.raises(ValueError):

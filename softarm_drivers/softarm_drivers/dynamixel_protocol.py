@@ -124,9 +124,7 @@ def ping(dxl_id: int) -> bytes:
 
 
 def read(dxl_id: int, address: int, length: int) -> bytes:
-    return build_packet(
-        dxl_id, READ, address.to_bytes(2, "little") + length.to_bytes(2, "little")
-    )
+    return build_packet(dxl_id, READ, address.to_bytes(2, "little") + length.to_bytes(2, "little"))
 
 
 def write(dxl_id: int, address: int, data: bytes) -> bytes:
@@ -145,9 +143,7 @@ def sync_write(address: int, length: int, data: dict[int, bytes]) -> bytes:
     params = address.to_bytes(2, "little") + length.to_bytes(2, "little")
     for dxl_id, d in data.items():
         if len(d) != length:
-            raise ValueError(
-                f"sync write data for ID {dxl_id} has {len(d)} bytes, expected {length}"
-            )
+            raise ValueError(f"sync write data for ID {dxl_id} has {len(d)} bytes, expected {length}")
         params += bytes((dxl_id,)) + d
     return build_packet(BROADCAST_ID, SYNC_WRITE, params)
 
@@ -193,12 +189,7 @@ class PacketParser:
                 return out
             dxl_id = self._buf[4]
             length = int.from_bytes(self._buf[5:7], "little")
-            if (
-                length < 3
-                or length + 7 > MAX_PACKET
-                or dxl_id == 0xFF
-                or dxl_id == 0xFD
-            ):
+            if length < 3 or length + 7 > MAX_PACKET or dxl_id == 0xFF or dxl_id == 0xFD:
                 self.skipped_bytes += 1
                 del self._buf[:1]  # not a real header: look for the next one
                 continue

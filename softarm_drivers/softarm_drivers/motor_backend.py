@@ -28,9 +28,7 @@ POSITION_RANGE = {3: (0, 4095), 4: (-1_048_575, 1_048_575)}
 class MotorError(Exception):
     """A bus transaction failed (timeout, corrupt packet, error byte, vanished port)."""
 
-    def __init__(
-        self, message: str, port_lost: bool = False, transient: bool = False
-    ) -> None:
+    def __init__(self, message: str, port_lost: bool = False, transient: bool = False) -> None:
         super().__init__(message)
         self.port_lost = port_lost
         self.transient = transient  # a timeout or corrupt reply: worth one more try
@@ -40,9 +38,7 @@ class MotorBackend(abc.ABC):
     """Positions in raw motor units (ticks); the node maps them to metres."""
 
     ids: Sequence[int]
-    alerts: dict[
-        int, int
-    ]  # id -> hardware error bits, for ids whose last status had an alert
+    alerts: dict[int, int]  # id -> hardware error bits, for ids whose last status had an alert
 
     @abc.abstractmethod
     def open(self) -> None:
@@ -104,9 +100,7 @@ class DynamixelBackend(MotorBackend):
         retries: int = 1,
     ) -> None:
         if operating_mode not in POSITION_RANGE:
-            raise ValueError(
-                f"operating_mode must be 3 (position) or 4 (extended position), got {operating_mode}"
-            )
+            raise ValueError(f"operating_mode must be 3 (position) or 4 (extended position), got {operating_mode}")
         self.port_name = port
         self.baud_rate = baud_rate
         self.ids = list(ids)
@@ -127,32 +121,24 @@ class DynamixelBackend(MotorBackend):
 
     # ------------------------------------------------------------------ checks
 
-    def _check(
-        self, result: int, error: int, what: str, dxl_id: int | None = None
-    ) -> None:
+    def _check(self, result: int, error: int, what: str, dxl_id: int | None = None) -> None:
         if result != sdk.COMM_SUCCESS:
             raise MotorError(
                 f"{what}: {self._ph.getTxRxResult(result)}",
                 transient=result in RETRY_RESULTS,
             )
         if error & 0x7F:
-            raise MotorError(
-                f"{what}: ID {dxl_id} {self._ph.getRxPacketError(error)} (error byte {error:#04x})"
-            )
+            raise MotorError(f"{what}: ID {dxl_id} {self._ph.getRxPacketError(error)} (error byte {error:#04x})")
         if dxl_id is not None:
             if error & dp.ERR_ALERT:
-                self.alerts.setdefault(
-                    dxl_id, -1
-                )  # bits read lazily by read_hardware_errors()
+                self.alerts.setdefault(dxl_id, -1)  # bits read lazily by read_hardware_errors()
             else:
                 self.alerts.pop(dxl_id, None)
 
     def _guard(self, what: str) -> _PortGuard:
         return _PortGuard(what)
 
-    def _txrx(
-        self, what: str, dxl_id: int | None, fn: Callable[..., tuple], *args: object
-    ) -> tuple:
+    def _txrx(self, what: str, dxl_id: int | None, fn: Callable[..., tuple], *args: object) -> tuple:
         """Run one SDK transaction (returning (..., result, error)), retrying transient faults."""
         self._clear_interrupted()
         for attempt in range(self.retries + 1):
@@ -181,9 +167,7 @@ class DynamixelBackend(MotorBackend):
             for dxl_id in self.ids:
                 model, _, _ = self._txrx("ping", dxl_id, self._ph.ping, port, dxl_id)
                 self.models[dxl_id] = model
-            self.set_torque(
-                False
-            )  # Operating Mode is in EEPROM: writable only with torque off
+            self.set_torque(False)  # Operating Mode is in EEPROM: writable only with torque off
             # A watchdog tripped under a driver that died (kill -9) locks the goal values until
             # 0 is written. Best effort: servos before firmware v38 have no such register.
             try:
@@ -247,15 +231,23 @@ class DynamixelBackend(MotorBackend):
             raise ValueError(f"bus watchdog {units} outside 0..{dp.BUS_WATCHDOG_MAX} (x 20 ms)")
         port = self._require_port()
         for dxl_id in self.ids:
-            self._txrx(f"bus watchdog {units * dp.BUS_WATCHDOG_UNIT_MS} ms", dxl_id, self._ph.write1ByteTxRx,
-                       port, dxl_id, dp.ADDR_BUS_WATCHDOG, units)
+            self._txrx(
+                f"bus watchdog {units * dp.BUS_WATCHDOG_UNIT_MS} ms",
+                dxl_id,
+                self._ph.write1ByteTxRx,
+                port,
+                dxl_id,
+                dp.ADDR_BUS_WATCHDOG,
+                units,
+            )
 
     def read_bus_watchdog(self) -> dict[int, int]:
         port = self._require_port()
         out = {}
         for dxl_id in self.ids:
-            value, _, _ = self._txrx("read bus watchdog", dxl_id, self._ph.read1ByteTxRx, port, dxl_id,
-                                     dp.ADDR_BUS_WATCHDOG)
+            value, _, _ = self._txrx(
+                "read bus watchdog", dxl_id, self._ph.read1ByteTxRx, port, dxl_id, dp.ADDR_BUS_WATCHDOG
+            )
             out[dxl_id] = value - 256 if value > 127 else value  # signed byte
         return out
 
@@ -299,12 +291,8 @@ class DynamixelBackend(MotorBackend):
         for dxl_id, t in zip(self.ids, ticks, strict=True):
             t = int(t)
             if not lo <= t <= hi:
-                raise MotorError(
-                    f"goal {t} for ID {dxl_id} outside operating-mode range [{lo}, {hi}]"
-                )
-            if not self._sync_write.addParam(
-                dxl_id, list((t & 0xFFFFFFFF).to_bytes(4, "little"))
-            ):
+                raise MotorError(f"goal {t} for ID {dxl_id} outside operating-mode range [{lo}, {hi}]")
+            if not self._sync_write.addParam(dxl_id, list((t & 0xFFFFFFFF).to_bytes(4, "little"))):
                 raise MotorError(f"sync write: cannot add goal for ID {dxl_id}")
         with self._guard("sync write goal position"):
             result = self._sync_write.txPacket()
@@ -315,9 +303,7 @@ class DynamixelBackend(MotorBackend):
         port = self._require_port()
         for dxl_id in list(self.alerts):
             with self._guard("read hardware error status"):
-                value, result, error = self._ph.read1ByteTxRx(
-                    port, dxl_id, dp.ADDR_HARDWARE_ERROR_STATUS
-                )
+                value, result, error = self._ph.read1ByteTxRx(port, dxl_id, dp.ADDR_HARDWARE_ERROR_STATUS)
             if result != sdk.COMM_SUCCESS or error & 0x7F:
                 continue  # keep the alert (bits -1 = not read yet); the next cycle tries again
             self.alerts[dxl_id] = value
@@ -341,8 +327,6 @@ class _PortGuard:
         exc: BaseException | None,
         tb: object,
     ) -> bool:
-        if exc_type is not None and issubclass(
-            exc_type, (serial.SerialException, OSError, TypeError, termios.error)
-        ):
+        if exc_type is not None and issubclass(exc_type, (serial.SerialException, OSError, TypeError, termios.error)):
             raise MotorError(f"{self.what}: port lost ({exc})", port_lost=True) from exc
         return False

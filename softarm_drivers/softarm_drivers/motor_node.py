@@ -45,9 +45,14 @@ from softarm_ros.params import (
 
 # Only the limits are live (LIVE_PARAMS: validated, then applied to the running node); the rest
 # is read at start-up (bus, map, rates), so it is read-only rather than silently ignored.
-MODULES_PARAM = Param("modules", 1, "modules of the arm (three tendons each): one motor per tendon, "
-                      "joint names tendon_1..tendon_3N; the per-motor lists below default to 3N entries",
-                      (1, 100), read_only=True)
+MODULES_PARAM = Param(
+    "modules",
+    1,
+    "modules of the arm (three tendons each): one motor per tendon, "
+    "joint names tendon_1..tendon_3N; the per-motor lists below default to 3N entries",
+    (1, 100),
+    read_only=True,
+)
 
 
 def layout_params(layout: ArmLayout) -> list[Param]:
@@ -59,8 +64,13 @@ def layout_params(layout: ArmLayout) -> list[Param]:
         Param("directions", [1] * n, "+1/-1 per motor: sign of ticks that shortens the tendon", read_only=True),
         Param("min_position", [tm.DEFAULT_MIN_POSITION[0]] * n, "lower limit of tendon shortening, m, per motor"),
         Param("max_position", [tm.DEFAULT_MAX_POSITION[0]] * n, "upper limit of tendon shortening, m, per motor"),
-        Param("joint_names", layout.joint_names, "names in cpg/command and joint_states, one per motor "
-              "(tendon_1..tendon_3N in any order: the order pairs them with ids)", read_only=True),
+        Param(
+            "joint_names",
+            layout.joint_names,
+            "names in cpg/command and joint_states, one per motor "
+            "(tendon_1..tendon_3N in any order: the order pairs them with ids)",
+            read_only=True,
+        ),
     ]
 
 
@@ -68,27 +78,39 @@ PARAMS = [
     Param("port", "/dev/ttyUSB0", "serial device of the Dynamixel bus (U2D2 or similar)", read_only=True),
     Param("baud_rate", 57600, "bus baud rate", (9600, 4500000), read_only=True),
     Param("operating_mode", 4, "3 = position, 4 = extended position (multi-turn)", (3, 4), read_only=True),
-    Param("ticks_per_revolution", tm.DEFAULT_TICKS_PER_REV, "encoder ticks per motor revolution",
-          (1, 1_000_000), read_only=True),
+    Param(
+        "ticks_per_revolution",
+        tm.DEFAULT_TICKS_PER_REV,
+        "encoder ticks per motor revolution",
+        (1, 1_000_000),
+        read_only=True,
+    ),
     Param("spool_radius", tm.DEFAULT_SPOOL_RADIUS, "tendon spool radius, m", (1e-4, 1.0), read_only=True),
     Param("max_speed", 0.25, "rate limit of the goal, m/s", (1e-4, 10.0)),
     Param("command_timeout", 0.5, "hold the present position when no command for this long, s", (0.01, 60.0)),
     Param("control_rate", 50.0, "bus read/write and joint_states rate, Hz", (1.0, 500.0), read_only=True),
-    Param("enable_torque_on_start", True, "enable torque once connected (and after each reconnect)",
-          read_only=True),
-    Param("latency_timer", 16.0, "USB-serial latency allowance, ms (SDK packet timeout = 2x this + 2)",
-          (1.0, 1000.0), read_only=True),
-    Param("retries", 1, "extra attempts of a transaction after a timeout or corrupt reply", (0, 10),
-          read_only=True),
-    Param("max_consecutive_errors", 3, "failed cycles in a row before the port is reopened", (1, 1000),
-          read_only=True),
+    Param("enable_torque_on_start", True, "enable torque once connected (and after each reconnect)", read_only=True),
+    Param(
+        "latency_timer",
+        16.0,
+        "USB-serial latency allowance, ms (SDK packet timeout = 2x this + 2)",
+        (1.0, 1000.0),
+        read_only=True,
+    ),
+    Param("retries", 1, "extra attempts of a transaction after a timeout or corrupt reply", (0, 10), read_only=True),
+    Param("max_consecutive_errors", 3, "failed cycles in a row before the port is reopened", (1, 1000), read_only=True),
     Param("reconnect_min_delay", 0.5, "first reconnect back-off, s", (0.01, 60.0), read_only=True),
     Param("reconnect_max_delay", 5.0, "longest reconnect back-off, s", (0.01, 600.0), read_only=True),
     # 500 ms like command_timeout: at 100 ms a starved host (load 10 on 2 cores) tripped it every few
     # seconds, each trip stopping the arm mid-trial; half a second still stops a killed driver's motors.
-    Param("bus_watchdog_ms", 500, "servo bus watchdog: the motors stop when no instruction reaches them "
-          "for this long, ms (20 ms steps, rounded up; 0 = off; at least 3 control periods)", (0, 2540),
-          read_only=True),
+    Param(
+        "bus_watchdog_ms",
+        500,
+        "servo bus watchdog: the motors stop when no instruction reaches them "
+        "for this long, ms (20 ms steps, rounded up; 0 = off; at least 3 control periods)",
+        (0, 2540),
+        read_only=True,
+    ),
     Param("diagnostic_period", 1.0, "period of /diagnostics messages, s", (0.05, 60.0), read_only=True),
 ]
 LIVE_PARAMS = ("min_position", "max_position", "max_speed", "command_timeout")
@@ -107,9 +129,7 @@ class MotorNode(Node):
                 f"parameter modules = {layout.n_modules}): it needs {layout.joint_names} (in any order)"
             )
         if len(v["ids"]) != n:
-            raise ParameterError(
-                f"parameter 'ids' needs {n} values (one per joint name), got {len(v['ids'])}"
-            )
+            raise ParameterError(f"parameter 'ids' needs {n} values (one per joint name), got {len(v['ids'])}")
         try:
             self._map = tm.TendonMap(
                 v["ticks_per_revolution"],
@@ -130,9 +150,7 @@ class MotorNode(Node):
         except ValueError as e:
             raise ParameterError(str(e)) from e
         if v["reconnect_min_delay"] > v["reconnect_max_delay"]:
-            raise ParameterError(
-                "reconnect_min_delay must not exceed reconnect_max_delay"
-            )
+            raise ParameterError("reconnect_min_delay must not exceed reconnect_max_delay")
         # A window shorter than a few bus cycles would trip on ordinary executor jitter.
         if 0 < v["bus_watchdog_ms"] < 3000.0 / v["control_rate"]:
             raise ParameterError(
@@ -162,9 +180,7 @@ class MotorNode(Node):
         self._last_error_time = -math.inf
         self._present: np.ndarray | None = None  # metres
         self._present_time = 0.0
-        self._goal: np.ndarray | None = (
-            None  # metres, the rate-limited goal last written
-        )
+        self._goal: np.ndarray | None = None  # metres, the rate-limited goal last written
         self._command: np.ndarray | None = None
         self._command_time = -math.inf
         self._holding = True
@@ -178,18 +194,12 @@ class MotorNode(Node):
 
         self._pub = self.create_publisher(JointState, "joint_states", 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._sub = self.create_subscription(
-            JointState, "cpg/command", self._on_command, 10
-        )
-        self._srv = self.create_service(
-            SetBool, "motor/enable_torque", self._on_enable_torque
-        )
+        self._sub = self.create_subscription(JointState, "cpg/command", self._on_command, 10)
+        self._srv = self.create_service(SetBool, "motor/enable_torque", self._on_enable_torque)
         accept_integers_for_doubles(self)  # `ros2 param set ... max_speed 1` means 1.0
         watch_parameters(self, LIVE_PARAMS, self._check_live, self._apply_live)
         self._timer = self.create_timer(self._dt, self._control)
-        self._diag_timer = self.create_timer(
-            v["diagnostic_period"], self._publish_diagnostics
-        )
+        self._diag_timer = self.create_timer(v["diagnostic_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"motor_node started: {self._port} @ {v['baud_rate']} baud, IDs {list(v['ids'])}, "
             f"mode {v['operating_mode']}, {v['control_rate']:g} Hz, bus watchdog {self._watchdog_text()}, "
@@ -227,7 +237,8 @@ class MotorNode(Node):
         self._max_speed = self.get_parameter("max_speed").value
         self._timeout = self.get_parameter("command_timeout").value
         self.get_logger().info(
-            "parameters set: " + ", ".join(f"{k}={v}" for k, v in sorted(changed.items()))
+            "parameters set: "
+            + ", ".join(f"{k}={v}" for k, v in sorted(changed.items()))
             + f"; limits {list(self._map.min_position)}..{list(self._map.max_position)} m, "
             f"max_speed {self._max_speed:g} m/s, command_timeout {self._timeout:g} s"
         )
@@ -251,9 +262,7 @@ class MotorNode(Node):
             return None
         return x
 
-    def _on_enable_torque(
-        self, request: SetBool.Request, response: SetBool.Response
-    ) -> SetBool.Response:
+    def _on_enable_torque(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         self._want_torque = bool(request.data)
         if not self._connected:
             response.success = False
@@ -327,9 +336,7 @@ class MotorNode(Node):
             self._backend.close()
             self._connected = False
             self._last_error = str(e)
-            self.get_logger().warning(
-                f"cannot connect ({e}); retrying in {self._delay:.1f} s"
-            )
+            self.get_logger().warning(f"cannot connect ({e}); retrying in {self._delay:.1f} s")
             self._next_connect = now + self._delay
             self._delay = min(2 * self._delay, self._backoff[1])
             return
@@ -338,9 +345,7 @@ class MotorNode(Node):
         if self._connects:
             self._reconnects += 1
         self._connects += 1
-        self.get_logger().info(
-            f"connected: present {np.round(self._present, 5).tolist()} m"
-        )
+        self.get_logger().info(f"connected: present {np.round(self._present, 5).tolist()} m")
         if self._want_torque:
             try:
                 self._apply_torque(True)
@@ -357,9 +362,7 @@ class MotorNode(Node):
         self._last_error = str(e)
         self.get_logger().warning(f"bus error: {e}", throttle_duration_sec=1.0)
         if e.port_lost or self._errors_in_row >= self._max_errors:
-            self.get_logger().error(
-                f"lost the bus ({e}); closing {self._port} and reconnecting"
-            )
+            self.get_logger().error(f"lost the bus ({e}); closing {self._port} and reconnecting")
             self._backend.close()
             self._connected = False
             self._torque = False
@@ -385,9 +388,7 @@ class MotorNode(Node):
             if self._torque:
                 # Limits are in metres; also keep within what the operating mode accepts.
                 lo, hi = self._backend.position_range
-                self._backend.write_goals(
-                    np.clip(self._map.to_ticks(self._next_goal(now)), lo, hi)
-                )
+                self._backend.write_goals(np.clip(self._map.to_ticks(self._next_goal(now)), lo, hi))
             self._errors_in_row = 0
         except MotorError as e:
             self._bus_error(e)
@@ -426,9 +427,7 @@ class MotorNode(Node):
         msg.name = self._names
         msg.position = [float(x) for x in present]
         if self._present is not None and now > self._present_time:
-            msg.velocity = [
-                float(v) for v in (present - self._present) / (now - self._present_time)
-            ]
+            msg.velocity = [float(v) for v in (present - self._present) / (now - self._present_time)]
         self._pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
@@ -458,12 +457,8 @@ class MotorNode(Node):
                     "connected": self._connected,
                     "torque": self._torque,
                     "holding": self._holding,
-                    "present_m": []
-                    if self._present is None
-                    else np.round(self._present, 6).tolist(),
-                    "goal_m": []
-                    if self._goal is None
-                    else np.round(self._goal, 6).tolist(),
+                    "present_m": [] if self._present is None else np.round(self._present, 6).tolist(),
+                    "goal_m": [] if self._goal is None else np.round(self._goal, 6).tolist(),
                     "commands_received": self._received,
                     "commands_rejected": self._rejected,
                     "commands_clamped": self._clamped,

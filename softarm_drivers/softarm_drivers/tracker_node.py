@@ -36,26 +36,34 @@ from softarm_ros.params import (
 # The device and reader settings are read at start-up (read-only); the published frame and the
 # tracker -> base transform are applied live (LIVE_PARAMS), e.g. while calibrating the mount.
 PARAMS = [
-    Param("port", "/dev/ttyUSB0", "serial device of the trakSTAR (a stable /dev/serial/by-id path is best)",
-          read_only=True),
-    Param("baud_rate", 115200, "RS-232 baud rate (must match the unit's setting)", (1200, 4000000),
-          read_only=True),
-    Param("sensor_address", 0, "FBB address for RS232-TO-FBB prefix, 0 = standalone/no prefix", (0, 14),
-          read_only=True),
-    Param("group_mode", False, "records carry a trailing address byte (unit set up for group mode)",
-          read_only=True),
-    Param("measurement_rate", 80.0, "measurement rate, Hz (also the poll rate in poll mode)", (20.0, 255.0),
-          read_only=True),
+    Param(
+        "port",
+        "/dev/ttyUSB0",
+        "serial device of the trakSTAR (a stable /dev/serial/by-id path is best)",
+        read_only=True,
+    ),
+    Param("baud_rate", 115200, "RS-232 baud rate (must match the unit's setting)", (1200, 4000000), read_only=True),
+    Param(
+        "sensor_address", 0, "FBB address for RS232-TO-FBB prefix, 0 = standalone/no prefix", (0, 14), read_only=True
+    ),
+    Param("group_mode", False, "records carry a trailing address byte (unit set up for group mode)", read_only=True),
+    Param(
+        "measurement_rate",
+        80.0,
+        "measurement rate, Hz (also the poll rate in poll mode)",
+        (20.0, 255.0),
+        read_only=True,
+    ),
     Param("range_inches", 36, "position full scale: 36 or 72 inch", (36, 72), read_only=True, step=36),
-    Param("hemisphere", "forward", "operating hemisphere: forward, aft, upper, lower, left, right",
-          read_only=True),
+    Param("hemisphere", "forward", "operating hemisphere: forward, aft, upper, lower, left, right", read_only=True),
     Param("record_format", "position_quaternion", "position_quaternion or position_angles", read_only=True),
     Param("mode", "stream", "stream (unit streams at the rate) or poll (POINT at the rate)", read_only=True),
     Param("frame_id", "softarm_base", "frame of the published pose"),
     Param("transform_translation", [0.0, 0.0, 0.0], "tracker origin in the arm base frame, m (x, y, z)"),
     Param("transform_rpy_deg", [0.0, 0.0, 0.0], "tracker frame orientation in the base frame: roll, pitch, yaw, deg"),
-    Param("timeout", 1.0, "no valid record for this long = device silent -> reconnect, s", (0.05, 60.0),
-          read_only=True),
+    Param(
+        "timeout", 1.0, "no valid record for this long = device silent -> reconnect, s", (0.05, 60.0), read_only=True
+    ),
     Param("reconnect_min_delay", 0.5, "first reconnect back-off, s", (0.01, 60.0), read_only=True),
     Param("reconnect_max_delay", 5.0, "longest reconnect back-off, s", (0.01, 600.0), read_only=True),
     Param("rts_reset", False, "pulse RTS on connect to reset the unit (behaviour unconfirmed)", read_only=True),
@@ -107,9 +115,7 @@ class TrackerNode(Node):
         self._wake = self.create_guard_condition(self._publish_queued)
         self._published = 0
         self._rate_window = (time.monotonic(), 0)
-        self._diag_timer = self.create_timer(
-            v["diagnostic_period"], self._publish_diagnostics
-        )
+        self._diag_timer = self.create_timer(v["diagnostic_period"], self._publish_diagnostics)
         accept_integers_for_doubles(self)  # `transform_translation [0, 0, 1]` means doubles
         watch_parameters(self, LIVE_PARAMS, self._check_live, self._apply_live)
         self._reader = TrakstarReader(self._config, self._on_sample, self.get_logger())
@@ -130,9 +136,7 @@ class TrackerNode(Node):
     def _apply_live(self, changed: dict) -> None:
         self._frame_id = self.get_parameter("frame_id").value
         self._transform = _transform({n: self.get_parameter(n).value for n in LIVE_PARAMS})
-        self.get_logger().info(
-            "parameters set: " + ", ".join(f"{k}={v}" for k, v in sorted(changed.items()))
-        )
+        self.get_logger().info("parameters set: " + ", ".join(f"{k}={v}" for k, v in sorted(changed.items())))
 
     # Reader thread: stamp with the measurement time, hand over to the executor.
     def _on_sample(self, sample: tp.Sample, measured: float) -> None:
@@ -152,9 +156,7 @@ class TrackerNode(Node):
             msg = PoseStamped()
             msg.header.stamp = stamp
             msg.header.frame_id = self._frame_id
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (
-                float(c) for c in p
-            )
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(c) for c in p)
             o = msg.pose.orientation
             o.x, o.y, o.z, o.w = (float(c) for c in q)
             self._pub.publish(msg)
@@ -166,15 +168,8 @@ class TrackerNode(Node):
         t0, n0 = self._rate_window
         rate = (self._published - n0) / max(now - t0, 1e-6)
         self._rate_window = (now, self._published)
-        if (
-            s.state in ("streaming", "polling")
-            and now - s.last_sample_time < self._config.timeout
-        ):
-            level, message = (
-                (WARN, "; ".join(s.warnings))
-                if s.warnings
-                else (OK, f"{s.state} at {rate:.1f} Hz")
-            )
+        if s.state in ("streaming", "polling") and now - s.last_sample_time < self._config.timeout:
+            level, message = (WARN, "; ".join(s.warnings)) if s.warnings else (OK, f"{s.state} at {rate:.1f} Hz")
         elif s.state == "silent":
             level, message = ERROR, f"device silent: {s.last_error}"
         else:

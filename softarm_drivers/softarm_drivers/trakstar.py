@@ -46,15 +46,11 @@ class TrakstarConfig:
     hemisphere: str = "forward"
     record_format: str = "position_quaternion"
     mode: str = "stream"
-    group_mode: bool = (
-        False  # records carry an address byte (the unit must be set up for it)
-    )
+    group_mode: bool = False  # records carry an address byte (the unit must be set up for it)
     timeout: float = 1.0  # s without a valid record -> device silent -> reconnect
     reconnect_min: float = 0.5
     reconnect_max: float = 5.0
-    rts_reset: bool = (
-        False  # pulse RTS on connect (reset behaviour not confirmed publicly)
-    )
+    rts_reset: bool = False  # pulse RTS on connect (reset behaviour not confirmed publicly)
     verify_config: bool = True  # EXAMINE VALUE the scaling and rate after setting them
 
     def validate(self) -> None:
@@ -66,19 +62,13 @@ class TrakstarConfig:
         if not 0 <= self.address <= 14:
             raise ValueError(f"sensor_address must be in 0..14, got {self.address}")
         if not tp.MIN_RATE_HZ <= self.rate_hz <= tp.MAX_RATE_HZ:
-            raise ValueError(
-                f"measurement_rate must be in [{tp.MIN_RATE_HZ}, {tp.MAX_RATE_HZ}] Hz, got {self.rate_hz}"
-            )
+            raise ValueError(f"measurement_rate must be in [{tp.MIN_RATE_HZ}, {tp.MAX_RATE_HZ}] Hz, got {self.rate_hz}")
         if self.range_inches not in tp.FULL_SCALE_INCHES:
             raise ValueError(f"range_inches must be 36 or 72, got {self.range_inches}")
         if self.hemisphere not in tp.HEMISPHERES:
-            raise ValueError(
-                f"hemisphere must be one of {sorted(tp.HEMISPHERES)}, got {self.hemisphere!r}"
-            )
+            raise ValueError(f"hemisphere must be one of {sorted(tp.HEMISPHERES)}, got {self.hemisphere!r}")
         if self.record_format not in tp.RECORD_FORMATS:
-            raise ValueError(
-                f"record_format must be one of {sorted(tp.RECORD_FORMATS)}, got {self.record_format!r}"
-            )
+            raise ValueError(f"record_format must be one of {sorted(tp.RECORD_FORMATS)}, got {self.record_format!r}")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if not self.timeout > 0:
@@ -96,17 +86,13 @@ class TrakstarDevice:
 
     def __init__(self, config: TrakstarConfig) -> None:
         self.config = config
-        self.decoder = tp.StreamDecoder(
-            config.fmt, config.range_inches, config.group_mode
-        )
+        self.decoder = tp.StreamDecoder(config.fmt, config.range_inches, config.group_mode)
         self._ser: serial.Serial | None = None
 
     def open(self) -> None:
         c = self.config
         try:
-            self._ser = serial.Serial(
-                c.port, c.baud_rate, timeout=0.05, write_timeout=1.0
-            )
+            self._ser = serial.Serial(c.port, c.baud_rate, timeout=0.05, write_timeout=1.0)
         except (serial.SerialException, OSError, ValueError) as e:
             raise TrakstarError(f"cannot open {c.port}: {e}") from e
         if c.rts_reset:
@@ -156,9 +142,7 @@ class TrakstarDevice:
         self._send(tp.examine_value(param))
         reply = self._read_exactly(tp.EXAMINE_VALUE_REPLY_LEN[param], timeout=0.5)
         if len(reply) < 2:
-            raise TrakstarSilent(
-                f"no reply to EXAMINE VALUE {param:#04x} (device silent?)"
-            )
+            raise TrakstarSilent(f"no reply to EXAMINE VALUE {param:#04x} (device silent?)")
         return int.from_bytes(reply[:2], "little")
 
     def configure(self) -> list[str]:
@@ -174,14 +158,10 @@ class TrakstarDevice:
         if c.verify_config:
             scaling = self._examine(tp.PARAM_POSITION_SCALING)
             if scaling != tp.SCALING_CODE[c.range_inches]:
-                warnings.append(
-                    f"unit reports position scaling {scaling}, expected {tp.SCALING_CODE[c.range_inches]}"
-                )
+                warnings.append(f"unit reports position scaling {scaling}, expected {tp.SCALING_CODE[c.range_inches]}")
             rate = self._examine(tp.PARAM_MEASUREMENT_RATE) / 256.0
             if abs(rate - c.rate_hz) > 0.01:
-                warnings.append(
-                    f"unit reports measurement rate {rate:.2f} Hz, expected {c.rate_hz:.2f} Hz"
-                )
+                warnings.append(f"unit reports measurement rate {rate:.2f} Hz, expected {c.rate_hz:.2f} Hz")
         self.decoder.reset()
         if self._ser is not None:
             try:
@@ -213,9 +193,7 @@ class TrakstarDevice:
 
 @dataclass
 class ReaderStats:
-    state: str = (
-        "starting"  # connecting | streaming | polling | silent | disconnected | stopped
-    )
+    state: str = "starting"  # connecting | streaming | polling | silent | disconnected | stopped
     samples: int = 0
     reconnects: int = 0
     last_error: str = ""
@@ -261,9 +239,7 @@ class TrakstarReader:
         self.log = log
         self.stats = ReaderStats()
         self._stop = threading.Event()
-        self._thread = threading.Thread(
-            target=self._run, name="trakstar-reader", daemon=True
-        )
+        self._thread = threading.Thread(target=self._run, name="trakstar-reader", daemon=True)
         self._counts_base = (0, 0, 0)
 
     def start(self) -> None:
@@ -284,9 +260,7 @@ class TrakstarReader:
                 self._connect(device)
             except TrakstarError as e:
                 device.close()
-                self.stats.state = (
-                    "silent" if isinstance(e, TrakstarSilent) else "disconnected"
-                )
+                self.stats.state = "silent" if isinstance(e, TrakstarSilent) else "disconnected"
                 self.stats.last_error = str(e)
                 self.log.warning(f"tracker: {e}; retrying in {delay:.1f} s")
                 self._stop.wait(delay)
@@ -300,9 +274,7 @@ class TrakstarReader:
                 self._serve(device)
             except TrakstarError as e:
                 self.stats.last_error = str(e)
-                self.stats.state = (
-                    "silent" if isinstance(e, TrakstarSilent) else "disconnected"
-                )
+                self.stats.state = "silent" if isinstance(e, TrakstarSilent) else "disconnected"
                 self.log.error(f"tracker: connection lost ({e}); reconnecting")
             finally:
                 self._fold_counts(device)
@@ -347,8 +319,7 @@ class TrakstarReader:
             samples = device.read_samples()
             self._fold_counts(device)
             now = time.monotonic()
-            times = (stream_times(now, len(samples), period, last_time) if c.mode == "stream"
-                     else [now] * len(samples))
+            times = stream_times(now, len(samples), period, last_time) if c.mode == "stream" else [now] * len(samples)
             for s, t in zip(samples, times):
                 self.stats.samples += 1
                 self.stats.last_sample_time = now
@@ -360,6 +331,4 @@ class TrakstarReader:
                 self.stats.state = "streaming" if c.mode == "stream" else "polling"
             if now - last_valid > c.timeout:
                 self.stats.state = "silent"
-                raise TrakstarSilent(
-                    f"no valid record for {c.timeout:g} s (device silent)"
-                )
+                raise TrakstarSilent(f"no valid record for {c.timeout:g} s (device silent)")

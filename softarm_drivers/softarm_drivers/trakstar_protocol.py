@@ -105,18 +105,12 @@ def examine_value(param: int) -> bytes:
 
 def measurement_rate_command(rate_hz: float) -> bytes:
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
-        raise ValueError(
-            f"measurement rate {rate_hz} Hz outside [{MIN_RATE_HZ}, {MAX_RATE_HZ}]"
-        )
-    return change_value(
-        PARAM_MEASUREMENT_RATE, round(rate_hz * 256).to_bytes(2, "little")
-    )
+        raise ValueError(f"measurement rate {rate_hz} Hz outside [{MIN_RATE_HZ}, {MAX_RATE_HZ}]")
+    return change_value(PARAM_MEASUREMENT_RATE, round(rate_hz * 256).to_bytes(2, "little"))
 
 
 def scaling_command(range_inches: int) -> bytes:
-    return change_value(
-        PARAM_POSITION_SCALING, SCALING_CODE[range_inches].to_bytes(2, "little")
-    )
+    return change_value(PARAM_POSITION_SCALING, SCALING_CODE[range_inches].to_bytes(2, "little"))
 
 
 def hemisphere_command(name: str) -> bytes:
@@ -135,9 +129,7 @@ def addressed(command: bytes, address: int) -> bytes:
 # ---------------------------------------------------------------- records
 
 
-def quat_from_angles(
-    azimuth: float, elevation: float, roll: float
-) -> tuple[float, float, float, float]:
+def quat_from_angles(azimuth: float, elevation: float, roll: float) -> tuple[float, float, float, float]:
     """Bird Euler angles (Z, Y, X order, radians) -> quaternion (w, x, y, z)."""
     cz, sz = math.cos(azimuth / 2), math.sin(azimuth / 2)
     cy, sy = math.cos(elevation / 2), math.sin(elevation / 2)
@@ -265,15 +257,9 @@ class StreamDecoder:
             else:
                 self._buf.append(b)
             if len(self._buf) == n:
-                sample = decode_record(
-                    bytes(self._buf), self.fmt, self.range_inches, self.group_mode
-                )
+                sample = decode_record(bytes(self._buf), self.fmt, self.range_inches, self.group_mode)
                 self._buf.clear()
-                if sample is None or (
-                    self.group_mode
-                    and self.address is not None
-                    and sample.address != self.address
-                ):
+                if sample is None or (self.group_mode and self.address is not None and sample.address != self.address):
                     self.rejected += 1
                 else:
                     self._pending = sample

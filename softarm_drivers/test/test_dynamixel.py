@@ -19,8 +19,10 @@ pytestmark = pytest.mark.unit
 
 # ---------------------------------------------------------------- e-Manual example packets
 
+
 def u32(v: int) -> bytes:
     return int(v).to_bytes(4, "little", signed=True)
+
 
 # ROBOTIS e-Manual, DYNAMIXEL Protocol 2.0, instruction examples (with their CRC bytes).
 EMANUAL = [
@@ -53,9 +55,7 @@ def test_crc_matches_sdk_table() -> None:
     from dynamixel_sdk import Protocol2PacketHandler
 
     data = bytes(range(256))
-    assert dp.crc16(data) == Protocol2PacketHandler().updateCRC(
-        0, list(data), len(data)
-    )
+    assert dp.crc16(data) == Protocol2PacketHandler().updateCRC(0, list(data), len(data))
 
 
 def test_byte_stuffing() -> None:
@@ -90,9 +90,7 @@ def test_fuzz_parser_never_raises_yields_only_crc_valid(data: bytes) -> None:
 
 @settings(max_examples=200)
 @given(
-    st.lists(
-        st.tuples(st.integers(0, 252), st.binary(max_size=20)), min_size=1, max_size=5
-    ),
+    st.lists(st.tuples(st.integers(0, 252), st.binary(max_size=20)), min_size=1, max_size=5),
     st.lists(
         st.binary(max_size=30).filter(lambda g: b"\xff" not in g),
         min_size=6,
@@ -101,9 +99,7 @@ def test_fuzz_parser_never_raises_yields_only_crc_valid(data: bytes) -> None:
 )
 def test_fuzz_packets_between_garbage_all_found(packets: list, garbage: list) -> None:
     built = [dp.build_status(i, 0, d) for i, d in packets]
-    stream = garbage[0] + b"".join(
-        p + g for p, g in zip(built, garbage[1:], strict=False)
-    )
+    stream = garbage[0] + b"".join(p + g for p, g in zip(built, garbage[1:], strict=False))
     parser = dp.PacketParser()
     out = [p for k in range(0, len(stream), 7) for p in parser.feed(stream[k : k + 7])]
     assert [(p.dxl_id, p.data) for p in out] == [(i, d) for i, d in packets]
@@ -122,16 +118,12 @@ maps = st.builds(
 
 @given(maps, st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3))
 def test_tendon_map_round_trip(m: TendonMap, x: list) -> None:
-    assert np.allclose(
-        m.to_metres(m.to_ticks(x)), x, atol=m.metres_per_tick / 2 + 1e-12
-    )
+    assert np.allclose(m.to_metres(m.to_ticks(x)), x, atol=m.metres_per_tick / 2 + 1e-12)
 
 
 def test_tendon_map_scale_and_clamp() -> None:
     m = TendonMap(4096, 0.01, (100, 0, 0), (1, -1, 1), (0, 0, 0), (0.04, 0.04, 0.04))
-    assert np.allclose(
-        m.to_metres([100 + 4096, -4096, 0]), [2 * np.pi * 0.01, 2 * np.pi * 0.01, 0]
-    )
+    assert np.allclose(m.to_metres([100 + 4096, -4096, 0]), [2 * np.pi * 0.01, 2 * np.pi * 0.01, 0])
     assert np.allclose(m.clamp([-1, 0.02, 9]), [0, 0.02, 0.04])
     with pytest.raises(ValueError):
         TendonMap(spool_radius=-1.0)
@@ -155,26 +147,18 @@ def bus():
 def test_backend_open_configures(bus) -> None:
     emu, b = bus
     assert b.models == {1: 1060, 2: 1060, 3: 1060}
-    assert all(
-        emu.read_table(i, dp.ADDR_OPERATING_MODE, 1) == b"\x04" for i in (1, 2, 3)
-    )
+    assert all(emu.read_table(i, dp.ADDR_OPERATING_MODE, 1) == b"\x04" for i in (1, 2, 3))
     assert emu.torque_enabled() == [False] * 3
     assert b.read_positions().tolist() == [100, -200, 300]
 
 
 def test_backend_goals_torque_and_present(bus) -> None:
     emu, b = bus
-    b.write_goals(
-        [1000, -2000, 3000]
-    )  # sync write: no status packet, so wait for it to land
-    wait_for(
-        lambda: emu.goal_positions().tolist() == [1000, -2000, 3000], 2, "goals written"
-    )
+    b.write_goals([1000, -2000, 3000])  # sync write: no status packet, so wait for it to land
+    wait_for(lambda: emu.goal_positions().tolist() == [1000, -2000, 3000], 2, "goals written")
     b.set_torque(True)
     assert emu.torque_enabled() == [True] * 3
-    wait_for(
-        lambda: b.read_positions().tolist() == [1000, -2000, 3000], 2, "present = goal"
-    )
+    wait_for(lambda: b.read_positions().tolist() == [1000, -2000, 3000], 2, "present = goal")
     with pytest.raises(MotorError, match="outside"):
         b.write_goals([2_000_000, 0, 0])
     b.set_torque(False)

@@ -35,9 +35,7 @@ def test_ascension_worked_example_bytes() -> None:
 
 
 def test_spec_command_bytes() -> None:
-    assert tp.measurement_rate_command(80.0) == bytes.fromhex(
-        "50 07 00 50"
-    )  # 80*256 = 0x5000 LE
+    assert tp.measurement_rate_command(80.0) == bytes.fromhex("50 07 00 50")  # 80*256 = 0x5000 LE
     assert tp.scaling_command(36) == bytes.fromhex("50 03 00 00")
     assert tp.scaling_command(72) == bytes.fromhex("50 03 01 00")
     assert tp.hemisphere_command("upper") == bytes.fromhex("4C 0C 01")
@@ -109,9 +107,7 @@ def test_decoder_resyncs_after_garbage_truncation_and_misalignment() -> None:
     samples = dec.feed(stream)
     # The second REC is followed by a headless record, so it cannot be confirmed: dropped.
     assert len(samples) == 2 and dec.overlong == 1
-    assert all(
-        np.allclose(s.position, (0.25, -0.1, 0.05), atol=POS_LSB_36) for s in samples
-    )
+    assert all(np.allclose(s.position, (0.25, -0.1, 0.05), atol=POS_LSB_36) for s in samples)
     assert dec.truncated >= 2 and dec.skipped_bytes > 0
 
 
@@ -119,12 +115,8 @@ def test_decoder_byte_at_a_time_equals_bulk() -> None:
     stream = REC * 3 + b"\x10" + REC
     bulk = tp.StreamDecoder().feed(stream)
     dec = tp.StreamDecoder()
-    single = [s for b in stream for s in dec.feed(bytes((b,)), flush=False)] + dec.feed(
-        b""
-    )
-    assert (
-        bulk == single and len(bulk) == 3
-    )  # the REC before the stray byte is unconfirmed
+    single = [s for b in stream for s in dec.feed(bytes((b,)), flush=False)] + dec.feed(b"")
+    assert bulk == single and len(bulk) == 3  # the REC before the stray byte is unconfirmed
 
 
 def _valid(s: tp.Sample, rng: int = 36) -> bool:
@@ -141,9 +133,7 @@ def _valid(s: tp.Sample, rng: int = 36) -> bool:
     st.sampled_from(list(tp.RECORD_FORMATS.values())),
     st.booleans(),
 )
-def test_fuzz_arbitrary_bytes_never_raise_never_invalid(
-    data: bytes, fmt: tp.RecordFormat, group: bool
-) -> None:
+def test_fuzz_arbitrary_bytes_never_raise_never_invalid(data: bytes, fmt: tp.RecordFormat, group: bool) -> None:
     for s in tp.StreamDecoder(fmt, group_mode=group).feed(data):
         assert _valid(s)
 
@@ -153,19 +143,13 @@ def test_fuzz_arbitrary_bytes_never_raise_never_invalid(
     st.lists(st.tuples(positions, unit_quats), min_size=1, max_size=6),
     st.lists(st.binary(max_size=13), min_size=7, max_size=7),
 )
-def test_fuzz_short_garbage_between_records_never_yields_a_sample(
-    records: list, garbage: list
-) -> None:
+def test_fuzz_short_garbage_between_records_never_yields_a_sample(records: list, garbage: list) -> None:
     # Line noise shorter than a record, between records, never produces a sample of its own:
     # the output is the records, in order, less those the noise right after them made
     # unconfirmable; a record followed by a phasing byte or the end is always recovered.
     # x = 0.1 * index keeps the records distinct, so samples map to records unambiguously.
-    encoded = [
-        tp.encode_record((0.1 * i, p[1], p[2]), q) for i, (p, q) in enumerate(records)
-    ]
-    stream = garbage[0] + b"".join(
-        r + g for r, g in zip(encoded, garbage[1:], strict=False)
-    )
+    encoded = [tp.encode_record((0.1 * i, p[1], p[2]), q) for i, (p, q) in enumerate(records)]
+    stream = garbage[0] + b"".join(r + g for r, g in zip(encoded, garbage[1:], strict=False))
     samples = tp.StreamDecoder().feed(stream)
     expected = [tp.decode_record(r) for r in encoded]
     sure = [not g or bool(g[0] & 0x80) for g in garbage[1 : len(expected) + 1]]
@@ -183,19 +167,12 @@ def test_decoder_rejects_truncated_plus_headless_merge() -> None:
     # 14 bytes are well phased, but the bytes after them are not a record start.
     other = tp.encode_record((-0.4, 0.3, 0.2), (0.0, 1.0, 0.0, 0.0))
     dec = tp.StreamDecoder()
-    assert (
-        dec.feed(REC + b"\x85\x11\x7f\x00" + other[1:] + REC)
-        == [tp.decode_record(REC)] * 2
-    )
+    assert dec.feed(REC + b"\x85\x11\x7f\x00" + other[1:] + REC) == [tp.decode_record(REC)] * 2
     assert dec.overlong + dec.rejected == 1
 
 
 @settings(max_examples=200)
-@given(
-    st.lists(
-        st.tuples(positions, unit_quats, st.integers(0, 14)), min_size=1, max_size=6
-    )
-)
+@given(st.lists(st.tuples(positions, unit_quats, st.integers(0, 14)), min_size=1, max_size=6))
 def test_fuzz_truncated_records_are_dropped_not_merged(records: list) -> None:
     # Each record cut to k bytes (14 = intact): exactly the intact ones come out.
     stream, expected = b"", []
@@ -227,9 +204,7 @@ def _collect(device: TrakstarDevice, n: int, timeout: float = 3.0) -> list[tp.Sa
     ("fmt", "rng", "hemisphere", "address"),
     [("position_quaternion", 36, "forward", 0), ("position_angles", 72, "upper", 3)],
 )
-def test_device_configures_and_streams(
-    fmt: str, rng: int, hemisphere: str, address: int
-) -> None:
+def test_device_configures_and_streams(fmt: str, rng: int, hemisphere: str, address: int) -> None:
     with TrakstarEmulator(lambda t: POSE, address=address) as emu:
         cfg = TrakstarConfig(
             emu.link_path,
@@ -338,9 +313,7 @@ def test_reader_survives_faults_and_reconnects() -> None:
         finally:
             reader.stop()
         with lock:
-            assert all(
-                np.allclose(s.position, POSE[0], atol=POS_LSB_36) for s in samples
-            )
+            assert all(np.allclose(s.position, POSE[0], atol=POS_LSB_36) for s in samples)
             assert np.all(np.diff(times) > 0), "measurement times must increase"
 
 
@@ -365,9 +338,7 @@ def test_rig_tracker_follows_motor_goals() -> None:
         tracker.start_stream()
         want = (0.01, 0.02, 0.22)
         wait_for(
-            lambda: any(
-                np.allclose(s.position, want, atol=5e-4) for s in tracker.read_samples()
-            ),
+            lambda: any(np.allclose(s.position, want, atol=5e-4) for s in tracker.read_samples()),
             3,
             "tip at the commanded tendons",
         )

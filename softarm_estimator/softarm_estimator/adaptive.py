@@ -101,8 +101,7 @@ class MovingAverage:
         self._t_last = math.nan
         self._held: NDArray[np.float64] | None = None  # last full-window average
 
-    def update(self, t: float, v: NDArray[np.float64], window: float,
-               max_gap: float = math.inf) -> NDArray[np.float64]:
+    def update(self, t: float, v: NDArray[np.float64], window: float, max_gap: float = math.inf) -> NDArray[np.float64]:
         """Add a sample; return the average over the last `window` (see the class doc)."""
         if not len(self._rows):
             self.origin = v.copy()
@@ -161,8 +160,16 @@ class AdaptiveFourierEstimator(StreamingEstimator):
         min_samples: int = 8,
         **settle: float,
     ) -> None:
-        positive = {"gamma": gamma, "mu": mu, "eps": eps, "eta": eta, "phase_gain": phase_gain,
-                    "dt_max": dt_max, "max_gap": max_gap, "scale_floor": scale_floor}
+        positive = {
+            "gamma": gamma,
+            "mu": mu,
+            "eps": eps,
+            "eta": eta,
+            "phase_gain": phase_gain,
+            "dt_max": dt_max,
+            "max_gap": max_gap,
+            "scale_floor": scale_floor,
+        }
         for name, val in positive.items():
             if not (math.isfinite(val) and val > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {val!r}")
@@ -202,12 +209,18 @@ class AdaptiveFourierEstimator(StreamingEstimator):
     @property
     def oscillator_state(self) -> dict[str, NDArray[np.float64]]:
         """Copies of the internal state (rows: axes x, y, z; columns: w, 2w) for plots."""
-        return {"x": self._z.real.copy(), "y": self._z.imag.copy(),
-                "alpha": self._alpha.copy(), "phi": self._phi.copy()}
+        return {
+            "x": self._z.real.copy(),
+            "y": self._z.imag.copy(),
+            "alpha": self._alpha.copy(),
+            "phi": self._phi.copy(),
+        }
 
     # -- dynamics --------------------------------------------------------------------------
     def _flow_derivatives(
-        self, z: NDArray[np.complex128], phi: NDArray[np.float64],
+        self,
+        z: NDArray[np.complex128],
+        phi: NDArray[np.float64],
     ) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
         """The oscillators' own dynamics: Hopf flow, coupling, phase learning."""
         # Written for few numpy calls: on (3, 2) arrays the per-call overhead is the cost.
@@ -260,8 +273,7 @@ class AdaptiveFourierEstimator(StreamingEstimator):
             self._t_first = t
             self._p_ref = p.copy()
         d = p - self._p_ref
-        avg = self._input_stats.update(t, np.concatenate([p, d * d]), self.period,
-                                       self.max_gap)
+        avg = self._input_stats.update(t, np.concatenate([p, d * d]), self.period, self.max_gap)
         mean = avg[:3]
         var = np.maximum(avg[3:] - (mean - self._p_ref) ** 2, 0.0)
         eps_k = self.eps / np.maximum(np.sqrt(2.0 * var), self.scale_floor)
@@ -270,13 +282,13 @@ class AdaptiveFourierEstimator(StreamingEstimator):
             self._learn(p - mean, eps_k, min(dt, MAX_SAMPLE_WEIGHT))
         c = self._fundamental_phasors()
         if self.smooth_periods > 0.0:
-            cs = self._output_avg.update(t, np.concatenate([c.real, c.imag]),
-                                         self.smooth_periods * self.period, self.max_gap)
+            cs = self._output_avg.update(
+                t, np.concatenate([c.real, c.imag]), self.smooth_periods * self.period, self.max_gap
+            )
             c = cs[:3] + 1j * cs[3:]
         self._c_pub = c
 
     def _compute_features(self) -> NDArray[np.float64] | None:
-        if (self.n_samples < self.min_samples
-                or self._t_last - self._t_first < MIN_SPAN_PERIODS * self.period):
+        if self.n_samples < self.min_samples or self._t_last - self._t_first < MIN_SPAN_PERIODS * self.period:
             return None
         return phasors_to_features(self._c_pub)

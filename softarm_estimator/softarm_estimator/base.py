@@ -99,7 +99,7 @@ class SampleWindow:
     def drop_until(self, t_keep_after: float) -> None:
         """Drop rows with time <= t_keep_after (absolute time)."""
         rel = t_keep_after - self.t_ref
-        live = self._t[self._start:self._end]
+        live = self._t[self._start : self._end]
         self._start += int(np.searchsorted(live, rel, side="right"))
 
     def drop_first(self, n: int) -> None:
@@ -109,12 +109,12 @@ class SampleWindow:
     @property
     def t_rel(self) -> NDArray[np.float64]:
         """Live times relative to `t_ref` (a view)."""
-        return self._t[self._start:self._end]
+        return self._t[self._start : self._end]
 
     @property
     def values(self) -> NDArray[np.float64]:
         """Live rows (a view)."""
-        return self._v[self._start:self._end]
+        return self._v[self._start : self._end]
 
     def span(self) -> float:
         n = len(self)
@@ -127,8 +127,8 @@ class SampleWindow:
         else:
             t_new, v_new = self._t, self._v
         shift = self._t[self._start] if n else 0.0
-        t_new[:n] = self._t[self._start:self._end] - shift
-        v_new[:n] = self._v[self._start:self._end]
+        t_new[:n] = self._t[self._start : self._end] - shift
+        v_new[:n] = self._v[self._start : self._end]
         self._t, self._v = t_new, v_new
         self._start, self._end = 0, n
         self.t_ref += shift
@@ -148,8 +148,11 @@ class StreamingEstimator(ABC):
     ) -> None:
         if int(min_samples) < 1:
             raise ValueError(f"min_samples must be >= 1, got {min_samples}")
-        for name, val in (("settle_rel_tol", settle_rel_tol), ("settle_abs_tol", settle_abs_tol),
-                          ("settle_phase_tol", settle_phase_tol)):
+        for name, val in (
+            ("settle_rel_tol", settle_rel_tol),
+            ("settle_abs_tol", settle_abs_tol),
+            ("settle_phase_tol", settle_phase_tol),
+        ):
             if not (math.isfinite(val) and val > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {val!r}")
         self.min_samples = int(min_samples)

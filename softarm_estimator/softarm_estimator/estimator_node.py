@@ -55,11 +55,14 @@ PARAMS = [
     Param("method", "lockin", f"estimator: {' | '.join(METHODS)}"),
     Param("frequency_hz", 1.0, "known signal frequency: must equal the CPG's frequency_hz, Hz", (0.01, 10.0)),
     Param("lockin_periods", 1.0, "lockin: sliding-window length in periods", (0.5, 100.0)),
-    Param("publish_rate_hz", 0.0, "most features messages per second of stamp time (0: one per pose)",
-          (0.0, 10000.0)),
+    Param("publish_rate_hz", 0.0, "most features messages per second of stamp time (0: one per pose)", (0.0, 10000.0)),
     Param("expected_frame_id", "softarm_base", "warn (once) when poses arrive in another frame"),
-    Param("publish_named", True, "also publish estimator/features_named (DiagnosticArray, one key per "
-          "component) for plotting tools that do not read Float64MultiArray layouts"),
+    Param(
+        "publish_named",
+        True,
+        "also publish estimator/features_named (DiagnosticArray, one key per "
+        "component) for plotting tools that do not read Float64MultiArray layouts",
+    ),
 ]
 
 
@@ -151,10 +154,13 @@ class EstimatorNode(Node):
 
     def _named(self, values: list[float], pose: PoseStamped) -> DiagnosticArray:
         # repr: the shortest text that parses back to the same double.
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="features", hardware_id=self.get_name(),
-                                  message=self._values["method"],
-                                  values=[KeyValue(key=k, value=repr(float(v)))
-                                          for k, v in zip(FEATURES_NAMES, values)])
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name="features",
+            hardware_id=self.get_name(),
+            message=self._values["method"],
+            values=[KeyValue(key=k, value=repr(float(v))) for k, v in zip(FEATURES_NAMES, values)],
+        )
         out = DiagnosticArray(status=[status])
         out.header.stamp = pose.header.stamp
         out.header.frame_id = pose.header.frame_id

@@ -62,8 +62,11 @@ class Signal:
 
     def __call__(self, t: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         wt = 2.0 * math.pi * self.freq * np.asarray(t, dtype=float)[..., None]
-        p = (np.array(self.mean) + np.array(self.amp) * np.cos(wt + self.phases)
-             + np.array(self.amp2) * np.cos(2.0 * wt + np.array(self.phase2)))
+        p = (
+            np.array(self.mean)
+            + np.array(self.amp) * np.cos(wt + self.phases)
+            + np.array(self.amp2) * np.cos(2.0 * wt + np.array(self.phase2))
+        )
         if self.noise:
             p = p + self.noise * (rng or np.random.default_rng(0)).standard_normal(p.shape)
         return p
@@ -73,8 +76,7 @@ BASE = Signal(0.5, (0.012, 0.007, 0.015), 0.4, -2.0, 3.1, -2.0, 3.1)
 # phase_zx just inside +pi, and just past +pi (must wrap to just above -pi).
 NEAR_PI = Signal(1.0, (0.010, 0.006, 0.009), -2.9, 1.2, math.pi - 0.02, 1.2, math.pi - 0.02)
 PAST_PI = Signal(1.0, (0.010, 0.006, 0.009), 2.5, -0.6, math.pi + 0.02, -0.6, -math.pi + 0.02)
-MINUS_PI = Signal(0.5, (0.008, 0.015, 0.005), 1.0, -math.pi - 0.5, -math.pi + 0.01,
-                  math.pi - 0.5, -math.pi + 0.01)
+MINUS_PI = Signal(0.5, (0.008, 0.015, 0.005), 1.0, -math.pi - 0.5, -math.pi + 0.01, math.pi - 0.5, -math.pi + 0.01)
 SIGNALS = {"base": BASE, "near_pi": NEAR_PI, "past_pi": PAST_PI, "minus_pi": MINUS_PI}
 
 
@@ -135,7 +137,6 @@ def test_wrap_angle_range_and_congruence(a):
     assert abs(k - round(k)) < 1e-9
 
 
-
 @given(st.floats(-1e4, 1e4, allow_nan=False))
 def test_wrap_angle_one_is_wrap_angle_bit_for_bit(a):
     assert wrap_angle_one(a) == wrap_angle(a)
@@ -147,6 +148,7 @@ def test_one_phasor_triple_gives_the_batch_row_bit_for_bit():
     c[0] = [1.0, -1.0 - 1e-17j, -1.0 + 1e-17j]  # phase differences at ±π
     batch = phasors_to_features(c)
     np.testing.assert_array_equal(np.stack([phasors_to_features(row) for row in c]), batch)
+
 
 def test_phasors_to_features_known():
     c = np.array([0.01 * np.exp(0.5j), 0.02 * np.exp(-2.5j), 0.004 * np.exp(3.0j)])
@@ -197,8 +199,11 @@ def test_fourier_features_rejects_partial_period():
 def test_fourier_features_recovers_random(amp, phase, amp2, phase2, mean, n, periods):
     k = np.arange(n * periods)[:, None]
     arg = 2.0 * math.pi * k / n
-    p = (np.array(mean) + np.array(amp) * np.cos(arg + np.array(phase))
-         + np.array(amp2) * np.cos(2.0 * arg + np.array(phase2)))
+    p = (
+        np.array(mean)
+        + np.array(amp) * np.cos(arg + np.array(phase))
+        + np.array(amp2) * np.cos(2.0 * arg + np.array(phase2))
+    )
     f = fourier_features(p, n)
     np.testing.assert_allclose(f[:3], amp, rtol=1e-8, atol=1e-12)
     exp_phase = [phase[1] - phase[0], phase[2] - phase[0]]
@@ -285,8 +290,7 @@ def test_adaptive_wraps_near_pi(name):
 
 
 def test_adaptive_noise_irregular_stamps():
-    sig = Signal(1.0, (0.010, 0.006, 0.009), -2.9, 1.2, math.pi - 0.02, 1.2, math.pi - 0.02,
-                 noise=2e-4)
+    sig = Signal(1.0, (0.010, 0.006, 0.009), -2.9, 1.2, math.pi - 0.02, 1.2, math.pi - 0.02, noise=2e-4)
     rng = np.random.default_rng(7)
     est = AdaptiveFourierEstimator(sig.freq)
     out = stream(est, sig, jittered_times(20.0, 80.0, rng), rng, every=20)
@@ -307,8 +311,7 @@ def test_adaptive_survives_dropout():
 
 
 def test_adaptive_rejects_bad_constants():
-    for kw in ({"eps": 0.0}, {"eta": -1.0}, {"dt_max": math.nan}, {"tau": -0.1},
-               {"smooth_periods": math.inf}):
+    for kw in ({"eps": 0.0}, {"eta": -1.0}, {"dt_max": math.nan}, {"tau": -0.1}, {"smooth_periods": math.inf}):
         with pytest.raises(ValueError):
             AdaptiveFourierEstimator(0.5, **kw)
 

@@ -65,8 +65,7 @@ class ExperimentConfig:
     sim_params: str | None = None
 
     def __post_init__(self) -> None:
-        positive_ints = ("workspace_size", "epochs", "first_iterations", "later_iterations", "rbf_centers",
-                         "modules")
+        positive_ints = ("workspace_size", "epochs", "first_iterations", "later_iterations", "rbf_centers", "modules")
         for name in positive_ints:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -85,8 +84,10 @@ class ExperimentConfig:
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity must be one of {FIDELITIES}, got {self.fidelity!r}")
         if self.fidelity == "twin" and self.features != "lockin":
-            raise ValueError(f"fidelity twin has no closed-form ('exact') features: use features lockin "
-                             f"(--features lockin), got {self.features!r}")
+            raise ValueError(
+                f"fidelity twin has no closed-form ('exact') features: use features lockin "
+                f"(--features lockin), got {self.features!r}"
+            )
         if self.fidelity == "twin" and self.sim_params is not None:
             raise ValueError("sim_params describes a PCC arm; it does not apply to fidelity twin")
         Exploration(self.explore_h, self.explore_b, self.explore_c)  # raises on bad h, b, c
@@ -95,8 +96,10 @@ class ExperimentConfig:
         if self.actions is None:
             self.actions = ActionSpace.for_layout(self.layout)
         elif not self.actions.fits(self.layout):
-            raise ValueError(f"an action box of {self.actions.size} components does not fit "
-                             f"{self.layout.describe()} ({self.layout.action_size} components)")
+            raise ValueError(
+                f"an action box of {self.actions.size} components does not fit "
+                f"{self.layout.describe()} ({self.layout.action_size} components)"
+            )
 
     @property
     def layout(self) -> ArmLayout:
@@ -116,8 +119,10 @@ def sim_model(config: ExperimentConfig) -> SimModel:
     """The arm of ``config.sim_params`` (ValueError naming the file if it does not fit the config)."""
     model = load_sim_model(config.sim_params)
     if not model.layout.same_structure(config.layout):
-        raise ValueError(f"{config.sim_params} describes {model.layout.describe()}, the experiment "
-                         f"{config.layout.describe()} (--modules)")
+        raise ValueError(
+            f"{config.sim_params} describes {model.layout.describe()}, the experiment "
+            f"{config.layout.describe()} (--modules)"
+        )
     return model
 
 
@@ -145,8 +150,7 @@ def make_plant(config: ExperimentConfig, rng: np.random.Generator) -> ExactPlant
     factory = LockInEstimator if config.features == "lockin" else AdaptiveFourierEstimator
     # The lock-in fit restarts on a new action; the adaptive estimator tracks continuously.
     if not config.sim_params:
-        return StreamingPlant(cpg, config.layout, fidelity, factory, rng,
-                              reset_estimator=config.features == "lockin")
+        return StreamingPlant(cpg, config.layout, fidelity, factory, rng, reset_estimator=config.features == "lockin")
     model = sim_model(config)
     fidelity = model.fidelity(fidelity)
     plant = StreamingPlant(cpg, model.layout, fidelity, factory, rng, reset_estimator=config.features == "lockin")
@@ -177,8 +181,9 @@ class Workspace:
     test: np.ndarray  # indices of SD2
 
 
-def build_workspace(config: ExperimentConfig, plant, rng: np.random.Generator,
-                    progress: Callable[[int], None] | None = None) -> Workspace:
+def build_workspace(
+    config: ExperimentConfig, plant, rng: np.random.Generator, progress: Callable[[int], None] | None = None
+) -> Workspace:
     """SD: uniformly random actions and the features they produce; then the 9:1 split."""
     actions = config.actions.sample(config.workspace_size, rng)
     features = measure_all(plant, actions, progress)
@@ -213,17 +218,21 @@ def new_policy(config: ExperimentConfig, workspace: Workspace) -> Policy:
 
     The reward's amplitude ranges always come from this workspace: it is the plant at hand.
     """
-    metadata = {"frequency_hz": config.frequency_hz, "fidelity": config.fidelity,
-                "features": config.features, "seed": config.seed}
+    metadata = {
+        "frequency_hz": config.frequency_hz,
+        "fidelity": config.fidelity,
+        "features": config.features,
+        "seed": config.seed,
+    }
     ranges = amplitude_ranges(workspace.features)
     if config.init_policy:
         base = Policy.load(config.init_policy)
         base.check_layout(config.layout)
         if base.actions != config.actions:
-            raise ValueError(f"{config.init_policy} was trained for action ranges {base.actions}, "
-                             f"not {config.actions}")
-        return Policy(base.agent, base.actions, ranges, {**metadata, "init_policy": str(config.init_policy)},
-                      config.layout)
+            raise ValueError(f"{config.init_policy} was trained for action ranges {base.actions}, not {config.actions}")
+        return Policy(
+            base.agent, base.actions, ranges, {**metadata, "init_policy": str(config.init_policy)}, config.layout
+        )
     train_features = workspace.features[workspace.train]
     encoder = RBFEncoder(StateSpace.from_features(train_features), config.rbf_centers, config.rbf_width)
     return Policy(CACLA(encoder, config.actions.size), config.actions, ranges, metadata, config.layout)
@@ -238,20 +247,39 @@ def init_from_workspace(config: ExperimentConfig, policy: Policy, workspace: Wor
         policy.metadata["init"] = "workspace"
 
 
-def learn_target(learner: Learner, plant: Plant, target: np.ndarray, rng: np.random.Generator,
-                 max_iterations: int, settings: LearnSettings, threshold: float,
-                 last_reward: float = WORST_REWARD) -> TargetSession:
+def learn_target(
+    learner: Learner,
+    plant: Plant,
+    target: np.ndarray,
+    rng: np.random.Generator,
+    max_iterations: int,
+    settings: LearnSettings,
+    threshold: float,
+    last_reward: float = WORST_REWARD,
+) -> TargetSession:
     """Learn-mode iterations on one target until its error drops below ``threshold`` or the
     budget is spent: the same session and loop as a learn request to learner_node."""
-    session = TargetSession(TargetRequest(np.asarray(target, dtype=float), "learn", max_iterations, threshold, False),
-                            learner, settings, rng, last_reward=last_reward)
+    session = TargetSession(
+        TargetRequest(np.asarray(target, dtype=float), "learn", max_iterations, threshold, False),
+        learner,
+        settings,
+        rng,
+        last_reward=last_reward,
+    )
     run_session(session, plant)
     return session
 
 
-def train(config: ExperimentConfig, policy: Learner, plant, workspace: Workspace, rng: np.random.Generator,
-          on_presentation: Callable[[int, int, float, int], None] | None = None,
-          probe: Callable[[], float] | None = None, probes_per_epoch: int = 10) -> TrainingLog:
+def train(
+    config: ExperimentConfig,
+    policy: Learner,
+    plant,
+    workspace: Workspace,
+    rng: np.random.Generator,
+    on_presentation: Callable[[int, int, float, int], None] | None = None,
+    probe: Callable[[], float] | None = None,
+    probes_per_epoch: int = 10,
+) -> TrainingLog:
     """The paper's schedule: every SD1 target once per epoch in random order.
 
     ``probe`` (if given) measures the policy without spending trials; it is called
@@ -266,9 +294,16 @@ def train(config: ExperimentConfig, policy: Learner, plant, workspace: Workspace
     return log
 
 
-def _train(config: ExperimentConfig, policy: Learner, plant, workspace: Workspace, rng: np.random.Generator,
-           on_presentation: Callable[[int, int, float, int], None] | None,
-           probe: Callable[[], float] | None, probes_per_epoch: int) -> TrainingLog:
+def _train(
+    config: ExperimentConfig,
+    policy: Learner,
+    plant,
+    workspace: Workspace,
+    rng: np.random.Generator,
+    on_presentation: Callable[[int, int, float, int], None] | None,
+    probe: Callable[[], float] | None,
+    probes_per_epoch: int,
+) -> TrainingLog:
     log = TrainingLog()
     last_reward: dict[int, float] = {}
     probe_every = max(1, len(workspace.train) // probes_per_epoch)
@@ -287,11 +322,23 @@ def _train(config: ExperimentConfig, policy: Learner, plant, workspace: Workspac
         # The paper's σ is of the target's last R (σ = h before its first trial). A policy fitted
         # to the workspace has a guess worth measuring: each presentation starts with it, and σ
         # follows the best R (as a learn request does); the paper's rule would explore the fit away.
-        settings = LearnSettings(config.first_rate if first else config.later_rate, config.exploration,
-                                 config.hindsight, reproduce_first=config.init == "workspace")
+        settings = LearnSettings(
+            config.first_rate if first else config.later_rate,
+            config.exploration,
+            config.hindsight,
+            reproduce_first=config.init == "workspace",
+        )
         for j in rng.permutation(workspace.train):
-            session = learn_target(policy, plant, workspace.features[j], rng, budget, settings, config.threshold,
-                                   last_reward.get(int(j), WORST_REWARD))
+            session = learn_target(
+                policy,
+                plant,
+                workspace.features[j],
+                rng,
+                budget,
+                settings,
+                config.threshold,
+                last_reward.get(int(j), WORST_REWARD),
+            )
             r, n = session.last_reward, session.iterations
             last_reward[int(j)] = r
             log.samples += n
@@ -305,28 +352,33 @@ def _train(config: ExperimentConfig, policy: Learner, plant, workspace: Workspac
     return log
 
 
-def evaluate(policy: Learner, plant, targets: np.ndarray,
-             progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def evaluate(
+    policy: Learner, plant, targets: np.ndarray, progress: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """One noiseless policy step per target, no update (repeatability / generalisation)."""
     achieved = measure_all(plant, policy.predict(targets), progress)
     return error(targets, achieved, policy.amplitude_ranges), achieved
 
 
-def nearest_training_distance(test: np.ndarray, train: np.ndarray, ranges: np.ndarray,
-                              chunk: int = 256) -> np.ndarray:
+def nearest_training_distance(test: np.ndarray, train: np.ndarray, ranges: np.ndarray, chunk: int = 256) -> np.ndarray:
     """|R| between each test target and its closest training target (paper Fig. 4 right)."""
     out = np.empty(len(test))
     for s in range(0, len(test), chunk):
-        block = error(test[s:s + chunk, None, :], train[None, :, :], ranges)
-        out[s:s + chunk] = block.min(axis=1)
+        block = error(test[s : s + chunk, None, :], train[None, :, :], ranges)
+        out[s : s + chunk] = block.min(axis=1)
     return out
 
 
 def summary(errors: np.ndarray) -> dict:
     e = np.asarray(errors, dtype=float)
     e = e[np.isfinite(e)]
-    return {"mean": float(e.mean()), "median": float(np.median(e)), "p90": float(np.percentile(e, 90)),
-            "max": float(e.max()), "count": int(len(e))}
+    return {
+        "mean": float(e.mean()),
+        "median": float(np.median(e)),
+        "p90": float(np.percentile(e, 90)),
+        "max": float(e.max()),
+        "count": int(len(e)),
+    }
 
 
 @dataclass
@@ -368,12 +420,23 @@ def run_experiment(config: ExperimentConfig, hooks: dict[str, Callable] | None =
     # and no estimator noise; it exists only in simulation, for the learning curve. The twin has
     # no exact steady state (and PCC's is not the twin's): no learning curve there.
     truth = exact_plant(config) if config.fidelity != "twin" else None
-    probe_targets = workspace.features[np.random.default_rng(config.seed + 1).choice(
-        workspace.train, size=min(200, len(workspace.train)), replace=False)]
-    log = train(config, policy, plant, workspace, rng, hooks.get("presentation"),
-                probe=None if truth is None else lambda: float(evaluate(policy, truth, probe_targets)[0].mean()))
+    probe_targets = workspace.features[
+        np.random.default_rng(config.seed + 1).choice(
+            workspace.train, size=min(200, len(workspace.train)), replace=False
+        )
+    ]
+    log = train(
+        config,
+        policy,
+        plant,
+        workspace,
+        rng,
+        hooks.get("presentation"),
+        probe=None if truth is None else lambda: float(evaluate(policy, truth, probe_targets)[0].mean()),
+    )
     rep, _ = evaluate(policy, plant, workspace.features[workspace.train], hooks.get("evaluate"))
     gen, _ = evaluate(policy, plant, workspace.features[workspace.test], hooks.get("evaluate"))
-    dist = nearest_training_distance(workspace.features[workspace.test], workspace.features[workspace.train],
-                                     policy.amplitude_ranges)
+    dist = nearest_training_distance(
+        workspace.features[workspace.test], workspace.features[workspace.train], policy.amplitude_ranges
+    )
     return ExperimentResult(config, workspace, policy, log, rep, gen, dist, time.perf_counter() - start)

@@ -42,8 +42,15 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def save_figures(out: Path, final_error: np.ndarray, repeatability: np.ndarray, generalization: np.ndarray,
-                 test_distance: np.ndarray, probe_samples: np.ndarray, probe_error: np.ndarray) -> list[Path]:
+def save_figures(
+    out: Path,
+    final_error: np.ndarray,
+    repeatability: np.ndarray,
+    generalization: np.ndarray,
+    test_distance: np.ndarray,
+    probe_samples: np.ndarray,
+    probe_error: np.ndarray,
+) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = []
 
@@ -57,8 +64,11 @@ def save_figures(out: Path, final_error: np.ndarray, repeatability: np.ndarray, 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     _per_target(axes[0], generalization, "Generalisation (SD2, unseen targets)", PAPER["generalization"], 20)
     axes[1].plot(test_distance, generalization, ".", ms=4)
-    axes[1].set(title="Generalisation error vs distance to closest SD1 target",
-                xlabel="distance |R| to closest training target", ylabel="error |R|")
+    axes[1].set(
+        title="Generalisation error vs distance to closest SD1 target",
+        xlabel="distance |R| to closest training target",
+        ylabel="error |R|",
+    )
     fig.tight_layout()
     paths.append(out / "fig4_generalization.png")
     _save(fig, paths[-1])
@@ -66,8 +76,11 @@ def save_figures(out: Path, final_error: np.ndarray, repeatability: np.ndarray, 
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(probe_samples, probe_error, "o-", ms=3)
     ax.axhline(PAPER["repeatability"], color="r", ls=":", lw=1, label="paper repeatability")
-    ax.set(title="Learning curve: policy error on 200 fixed SD1 targets",
-           xlabel="training trials", ylabel="mean error |R| of the policy (no exploration)")
+    ax.set(
+        title="Learning curve: policy error on 200 fixed SD1 targets",
+        xlabel="training trials",
+        ylabel="mean error |R| of the policy (no exploration)",
+    )
     ax.set_yscale("log")
     ax.legend(fontsize=8)
     fig.tight_layout()

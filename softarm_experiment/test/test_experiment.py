@@ -80,10 +80,18 @@ def test_nearest_distance_is_the_error_to_the_closest_training_target():
     np.testing.assert_allclose(nearest_training_distance(test_f, train_f, d, chunk=3), expected)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"workspace_size": 0}, {"first_rate": -0.1}, {"threshold": np.nan}, {"features": "magic"},
-    {"fidelity": "perfect"}, {"test_fraction": 1.0}, {"explore_h": 0.0},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"workspace_size": 0},
+        {"first_rate": -0.1},
+        {"threshold": np.nan},
+        {"features": "magic"},
+        {"fidelity": "perfect"},
+        {"test_fraction": 1.0},
+        {"explore_h": 0.0},
+    ],
+)
 def test_bad_configuration_is_refused(kwargs):
     with pytest.raises(ValueError):
         ExperimentConfig(**kwargs)
@@ -91,16 +99,35 @@ def test_bad_configuration_is_refused(kwargs):
 
 def test_command_writes_metrics_policy_datasets_and_plots(tmp_path):
     out = tmp_path / "run"
-    args = ["--out", str(out), "--seed", "3", "--workspace-size", "250", "--epochs", "2",
-            "--first-iterations", "100", "--later-iterations", "10", "--no-progress"]
+    args = [
+        "--out",
+        str(out),
+        "--seed",
+        "3",
+        "--workspace-size",
+        "250",
+        "--epochs",
+        "2",
+        "--first-iterations",
+        "100",
+        "--later-iterations",
+        "10",
+        "--no-progress",
+    ]
     assert main(args) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("mean", "median"):
         assert 0 <= metrics["repeatability"][key] < 0.5 and 0 <= metrics["generalization"][key] < 0.5
     assert metrics["samples"] > 0 and metrics["wall_time_s"] > 0 and metrics["seed"] == 3
     assert metrics["config"]["workspace_size"] == 250 and metrics["config"]["epochs"] == 2
-    for name in ("policy.npz", "workspace.npz", "training.npz", "fig3_training_repeatability.png",
-                 "fig4_generalization.png", "learning_curve.png"):
+    for name in (
+        "policy.npz",
+        "workspace.npz",
+        "training.npz",
+        "fig3_training_repeatability.png",
+        "fig4_generalization.png",
+        "learning_curve.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert (out / "fig4_generalization.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with np.load(out / "workspace.npz") as ws:
@@ -116,15 +143,29 @@ def test_command_help_and_bad_options():
     from softarm_experiment.cli import build_parser
 
     text = build_parser().format_help()
-    for option in ("--seed", "--workspace-size", "--epochs", "--first-iterations", "--later-iterations",
-                   "--first-rate", "--later-rate", "--threshold", "--rbf-centers", "--explore-h", "--features",
-                   "--fidelity", "--quick", "--out"):
+    for option in (
+        "--seed",
+        "--workspace-size",
+        "--epochs",
+        "--first-iterations",
+        "--later-iterations",
+        "--first-rate",
+        "--later-rate",
+        "--threshold",
+        "--rbf-centers",
+        "--explore-h",
+        "--features",
+        "--fidelity",
+        "--quick",
+        "--out",
+    ):
         assert option in text
     with pytest.raises(SystemExit) as exc:
         main(["--first-rate", "-1"])
     assert exc.value.code == 2
-    proc = subprocess.run([sys.executable, "-m", "softarm_experiment.cli", "--epochs", "0"], capture_output=True,
-                          text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "softarm_experiment.cli", "--epochs", "0"], capture_output=True, text=True
+    )
     assert proc.returncode == 2 and "epochs must be >= 1" in proc.stderr
 
 
@@ -151,8 +192,9 @@ def test_training_continues_from_a_saved_policy(tmp_path):
     assert cont.policy.metadata["init_policy"] == str(path)
     # Starting from a trained policy, the first probe is already as good as the end of the first run.
     assert cont.log.probe_error[0] < 0.5 * first.log.probe_error[0]
-    bad = ExperimentConfig(seed=2, init_policy=str(path),
-                           actions=ActionSpace.for_layout(amplitude=(0.001, 0.01)), **TINY)
+    bad = ExperimentConfig(
+        seed=2, init_policy=str(path), actions=ActionSpace.for_layout(amplitude=(0.001, 0.01)), **TINY
+    )
     with pytest.raises(ValueError, match="action ranges"):
         run_experiment(bad)
 
@@ -160,8 +202,10 @@ def test_training_continues_from_a_saved_policy(tmp_path):
 def test_sim_params_overlay_builds_the_calibrated_plant(tmp_path: Path) -> None:
     """softarm-experiment --sim-params trains on the arm an overlay (e.g. softarm-identify's) describes."""
     path = tmp_path / "identified.yaml"
-    path.write_text("/**:\n  ros__parameters:\n    tendon_gains: [1.1, 0.9, 1.0]\n"
-                    "    tendon_offsets: [0.001, 0.0, -0.001]\n    actuator_lag_s: 0.03\n")
+    path.write_text(
+        "/**:\n  ros__parameters:\n    tendon_gains: [1.1, 0.9, 1.0]\n"
+        "    tendon_offsets: [0.001, 0.0, -0.001]\n    actuator_lag_s: 0.03\n"
+    )
     model = load_sim_model(path)
     config = ExperimentConfig(workspace_size=20, sim_params=str(path))
     plant = make_plant(config, np.random.default_rng(0))

@@ -98,8 +98,9 @@ def test_the_fit_refuses_mismatched_pairs(workspace) -> None:
 def test_local_linear_inverse_predicts_workspace_targets(workspace, nominal: ExactPlant, tmp_path) -> None:
     config, ws = workspace
     ranges = new_policy(config, ws).amplitude_ranges
-    inverse = LocalLinearInverse.from_workspace(ws.actions[ws.train], ws.features[ws.train], config.actions, ranges,
-                                                config.layout)
+    inverse = LocalLinearInverse.from_workspace(
+        ws.actions[ws.train], ws.features[ws.train], config.actions, ranges, config.layout
+    )
     errors, _ = evaluate(inverse, nominal, ws.features[ws.test])
     assert errors.mean() < 0.03 and np.median(errors) < 0.02, (errors.mean(), np.median(errors))
     loaded = LocalLinearInverse.load(inverse.save(tmp_path / "ll.npz"))
@@ -112,11 +113,19 @@ def test_local_linear_inverse_predicts_workspace_targets(workspace, nominal: Exa
 def test_local_linear_learn_episode_keeps_every_trial(workspace, mismatched: ExactPlant, held_out) -> None:
     config, ws = workspace
     ranges = new_policy(config, ws).amplitude_ranges
-    inverse = LocalLinearInverse.from_workspace(ws.actions[ws.train], ws.features[ws.train], config.actions, ranges,
-                                                config.layout)
+    inverse = LocalLinearInverse.from_workspace(
+        ws.actions[ws.train], ws.features[ws.train], config.actions, ranges, config.layout
+    )
     n = len(inverse.pairs_actions)
-    session = learn_target(inverse, mismatched, held_out[0], np.random.default_rng(0), 30,
-                           LearnSettings(exploration=NODE_EXPLORATION), 0.03)  # its own episode is Broyden's
+    session = learn_target(
+        inverse,
+        mismatched,
+        held_out[0],
+        np.random.default_rng(0),
+        30,
+        LearnSettings(exploration=NODE_EXPLORATION),
+        0.03,
+    )  # its own episode is Broyden's
     assert isinstance(session._episode, BroydenEpisode)
     assert len(inverse.pairs_actions) == n + session.iterations
     assert session.best.error < 0.03, session.outcome().message
@@ -125,13 +134,17 @@ def test_local_linear_learn_episode_keeps_every_trial(workspace, mismatched: Exa
 # --- learn mode that never leaves things worse -------------------------------------------------
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**16), refine=st.sampled_from(["cacla", "broyden"]), which=st.integers(0, 11))
-def test_in_learn_mode_the_best_error_never_increases(fitted: Policy, mismatched: ExactPlant, held_out,
-                                                      seed: int, refine: str, which: int) -> None:
+def test_in_learn_mode_the_best_error_never_increases(
+    fitted: Policy, mismatched: ExactPlant, held_out, seed: int, refine: str, which: int
+) -> None:
     target = held_out[which % len(held_out)]
     request = TargetRequest(target, "learn", 10, 1e-9, False)  # tolerance never met: the whole budget
-    session = TargetSession(request, copy.deepcopy(fitted), LearnSettings(rate=0.2, exploration=NODE_EXPLORATION,
-                                                                          refine=refine),
-                            np.random.default_rng(seed))
+    session = TargetSession(
+        request,
+        copy.deepcopy(fitted),
+        LearnSettings(rate=0.2, exploration=NODE_EXPLORATION, refine=refine),
+        np.random.default_rng(seed),
+    )
     errors, best = [], []
     while session.begin_iteration():
         it = session.record(mismatched.measure_one(session.propose()))
@@ -149,8 +162,12 @@ def test_in_learn_mode_the_best_error_never_increases(fitted: Policy, mismatched
 
 def test_iteration_one_is_the_reproduce_trial(fitted: Policy, mismatched: ExactPlant, held_out) -> None:
     """The policy's mean with σ = 0; the next trial's σ comes from that (best) reward, not σ = h."""
-    s = TargetSession(TargetRequest(held_out[1], "learn", 3, 1e-9, False), copy.deepcopy(fitted),
-                      LearnSettings(exploration=NODE_EXPLORATION), np.random.default_rng(0))
+    s = TargetSession(
+        TargetRequest(held_out[1], "learn", 3, 1e-9, False),
+        copy.deepcopy(fitted),
+        LearnSettings(exploration=NODE_EXPLORATION),
+        np.random.default_rng(0),
+    )
     s.begin_iteration()
     np.testing.assert_allclose(s.propose(), fitted.predict(held_out[1]))
     first = s.record(mismatched.measure_one(fitted.predict(held_out[1])))
@@ -164,8 +181,9 @@ def test_iteration_one_is_the_reproduce_trial(fitted: Policy, mismatched: ExactP
 
 def test_the_outcome_reports_the_best_iteration(fitted: Policy, held_out) -> None:
     target = held_out[0]
-    s = TargetSession(TargetRequest(target, "learn", 3, 1e-9, False), copy.deepcopy(fitted), LearnSettings(),
-                      np.random.default_rng(0))
+    s = TargetSession(
+        TargetRequest(target, "learn", 3, 1e-9, False), copy.deepcopy(fitted), LearnSettings(), np.random.default_rng(0)
+    )
     far = target + np.array([0.01, 0.0, 0.0, 1.0, 0.0])
     near = target + np.array([0.001, 0.0, 0.0, 0.0, 0.0])
     for achieved in (far, near, far):
@@ -179,16 +197,16 @@ def test_the_outcome_reports_the_best_iteration(fitted: Policy, held_out) -> Non
     assert "best" in out.message
 
 
-def test_broyden_reaches_the_tolerance_in_fewer_iterations_than_cacla(fitted: Policy, mismatched: ExactPlant,
-                                                                     held_out) -> None:
+def test_broyden_reaches_the_tolerance_in_fewer_iterations_than_cacla(
+    fitted: Policy, mismatched: ExactPlant, held_out
+) -> None:
     cacla = [trials_to(learn(fitted, mismatched, t, "cacla", i)) for i, t in enumerate(held_out)]
     broyden = [trials_to(learn(fitted, mismatched, t, "broyden", i)) for i, t in enumerate(held_out)]
     assert np.median(broyden) < np.median(cacla), (broyden, cacla)
     assert np.median(broyden) <= 5 and sum(b <= c for b, c in zip(broyden, cacla)) >= 0.8 * len(held_out)
 
 
-def test_broyden_teaches_the_policy_through_its_own_episode(fitted: Policy, mismatched: ExactPlant,
-                                                           held_out) -> None:
+def test_broyden_teaches_the_policy_through_its_own_episode(fitted: Policy, mismatched: ExactPlant, held_out) -> None:
     policy = copy.deepcopy(fitted)
     episode = start_episode(policy, held_out[2], LearnSettings(refine="broyden"))
     assert isinstance(episode, BroydenEpisode) and episode.teacher is not None
@@ -216,8 +234,9 @@ def test_unknown_refiner_is_refused() -> None:
 
 
 def test_init_workspace_starts_training_from_the_fit() -> None:
-    base = ExperimentConfig(seed=2, workspace_size=400, epochs=2, first_iterations=50, later_iterations=10,
-                            rbf_centers=4)
+    base = ExperimentConfig(
+        seed=2, workspace_size=400, epochs=2, first_iterations=50, later_iterations=10, rbf_centers=4
+    )
     plain = run_experiment(base)
     fitted_run = run_experiment(replace(base, init="workspace"))
     assert fitted_run.policy.metadata["init"] == "workspace"

@@ -60,8 +60,9 @@ def target(workspace) -> np.ndarray:
 
 
 def request(target: np.ndarray, **overrides) -> SimpleNamespace:
-    fields = dict(zip(("amplitude_x", "amplitude_y", "amplitude_z", "phase_yx", "phase_zx"),
-                      map(float, target), strict=True))
+    fields = dict(
+        zip(("amplitude_x", "amplitude_y", "amplitude_z", "phase_yx", "phase_zx"), map(float, target), strict=True)
+    )
     fields.update(mode="", max_iterations=0, tolerance=0.0, wait=True)
     fields.update(overrides)
     return SimpleNamespace(**fields)
@@ -69,22 +70,26 @@ def request(target: np.ndarray, **overrides) -> SimpleNamespace:
 
 def session(policy: Policy, target: np.ndarray, seed: int = 0, **overrides) -> TargetSession:
     req = validate_request(request(target, **overrides), policy, DEFAULTS)
-    return TargetSession(req, policy, LearnSettings(rate=0.3, exploration=Exploration(h=0.1)),
-                         np.random.default_rng(seed), request_id=3)
+    return TargetSession(
+        req, policy, LearnSettings(rate=0.3, exploration=Exploration(h=0.1)), np.random.default_rng(seed), request_id=3
+    )
 
 
 # --- validation ------------------------------------------------------------------------------
-@pytest.mark.parametrize(("overrides", "reason"), [
-    ({"amplitude_x": math.nan}, "finite"),
-    ({"phase_zx": math.inf}, "finite"),
-    ({"amplitude_y": -math.inf}, "finite"),
-    ({"amplitude_z": -0.001}, ">= 0"),
-    ({"amplitude_x": 12.0}, "absurd"),
-    ({"amplitude_x": 0.3}, "outside what the policy knows"),
-    ({"mode": "dance"}, "unknown mode"),
-    ({"tolerance": -0.1}, "tolerance"),
-    ({"tolerance": math.nan}, "tolerance"),
-])
+@pytest.mark.parametrize(
+    ("overrides", "reason"),
+    [
+        ({"amplitude_x": math.nan}, "finite"),
+        ({"phase_zx": math.inf}, "finite"),
+        ({"amplitude_y": -math.inf}, "finite"),
+        ({"amplitude_z": -0.001}, ">= 0"),
+        ({"amplitude_x": 12.0}, "absurd"),
+        ({"amplitude_x": 0.3}, "outside what the policy knows"),
+        ({"mode": "dance"}, "unknown mode"),
+        ({"tolerance": -0.1}, "tolerance"),
+        ({"tolerance": math.nan}, "tolerance"),
+    ],
+)
 def test_refusals_say_why(policy: Policy, target: np.ndarray, overrides: dict, reason: str) -> None:
     with pytest.raises(Refusal, match=reason):
         validate_request(request(target, **overrides), policy, DEFAULTS)
@@ -92,8 +97,7 @@ def test_refusals_say_why(policy: Policy, target: np.ndarray, overrides: dict, r
 
 @pytest.mark.parametrize("phase", [1e17, 1e300, -100.0, 2 * math.pi + 1e-6, -7.0])
 @pytest.mark.parametrize("field", ["phase_yx", "phase_zx"])
-def test_absurd_phases_are_refused_with_the_bound(policy: Policy, target: np.ndarray, field: str,
-                                                  phase: float) -> None:
+def test_absurd_phases_are_refused_with_the_bound(policy: Policy, target: np.ndarray, field: str, phase: float) -> None:
     with pytest.raises(Refusal, match=rf"{field}=.* \|φ\| <= 2π"):
         validate_request(request(target, **{field: phase}), policy, DEFAULTS)
 
@@ -104,12 +108,14 @@ def test_phases_within_a_turn_either_way_are_wrapped_not_refused(policy: Policy,
 
 
 def test_a_budget_above_the_cap_is_capped_and_says_so(policy: Policy, target: np.ndarray) -> None:
-    capped = validate_request(request(target, mode="learn", max_iterations=2**32 - 1), policy,
-                              RequestDefaults(max_iterations_cap=1000))
+    capped = validate_request(
+        request(target, mode="learn", max_iterations=2**32 - 1), policy, RequestDefaults(max_iterations_cap=1000)
+    )
     assert capped.max_iterations == 1000
     assert capped.notes == ("max_iterations 4294967295 capped to the node's limit 1000",)
-    exact = validate_request(request(target, mode="learn", max_iterations=1000), policy,
-                             RequestDefaults(max_iterations_cap=1000))
+    exact = validate_request(
+        request(target, mode="learn", max_iterations=1000), policy, RequestDefaults(max_iterations_cap=1000)
+    )
     assert exact.max_iterations == 1000 and exact.notes == ()
     assert RequestDefaults().max_iterations_cap == 1_000_000
 
@@ -156,8 +162,7 @@ def test_defaults_modes_and_phase_wrapping(policy: Policy, target: np.ndarray) -
 
 
 # --- iterations ------------------------------------------------------------------------------
-def test_reproduce_is_one_noiseless_step_without_update(policy: Policy, target: np.ndarray,
-                                                        plant: ExactPlant) -> None:
+def test_reproduce_is_one_noiseless_step_without_update(policy: Policy, target: np.ndarray, plant: ExactPlant) -> None:
     before = policy.agent.actor_weights.copy(), policy.agent.critic_weights.copy()
     s = session(policy, target)
     assert s.begin_iteration()
@@ -196,8 +201,9 @@ def test_learn_stops_on_budget_and_updates(policy: Policy, target: np.ndarray) -
     assert not np.array_equal(policy.agent.critic_weights, before)
 
 
-def test_learn_improves_an_untrained_policy_on_the_exact_plant(policy: Policy, target: np.ndarray,
-                                                               plant: ExactPlant) -> None:
+def test_learn_improves_an_untrained_policy_on_the_exact_plant(
+    policy: Policy, target: np.ndarray, plant: ExactPlant
+) -> None:
     before = float(error(target, plant.measure(policy.predict(target)), policy.amplitude_ranges))
     s = session(policy, target, mode="learn", max_iterations=60, tolerance=0.02)
     sigmas, errors = [], []

@@ -50,16 +50,18 @@ class Exploration:
 class CACLA:
     """Critic and actor weights over an RBF encoder; actions live in the unit box [0, 1]^5."""
 
-    def __init__(self, encoder: RBFEncoder, n_actions: int = 5,
-                 actor: np.ndarray | None = None, critic: np.ndarray | None = None) -> None:
+    def __init__(
+        self, encoder: RBFEncoder, n_actions: int = 5, actor: np.ndarray | None = None, critic: np.ndarray | None = None
+    ) -> None:
         self.encoder = encoder
         m = encoder.size
         # Start every actor at the centre of its range and the critic at a pessimistic −1.
         actor = np.full((m, n_actions), 0.5) if actor is None else np.asarray(actor, dtype=float)
         critic = np.full(m, -1.0) if critic is None else np.asarray(critic, dtype=float)
         if actor.shape != (m, n_actions) or critic.shape != (m,):
-            raise ValueError(f"weights do not match the RBF layout ({m} features): actor {actor.shape}, "
-                             f"critic {critic.shape}")
+            raise ValueError(
+                f"weights do not match the RBF layout ({m} features): actor {actor.shape}, critic {critic.shape}"
+            )
         # Actors and critic as the columns of one Fortran-order array: a trial's step reads and
         # updates all of them in one BLAS call each (see step); the public arrays are views of it.
         self._weights = np.empty((m, n_actions + 1), order="F")
@@ -106,8 +108,15 @@ class CACLA:
         noise += mean
         return clip_unit(noise)
 
-    def update(self, phi: np.ndarray, action: np.ndarray, reward: float,
-               critic_rate: float, actor_rate: float, norm: float | None = None) -> float:
+    def update(
+        self,
+        phi: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        critic_rate: float,
+        actor_rate: float,
+        norm: float | None = None,
+    ) -> float:
         """One CACLA step for a single transition; returns δ. ``norm``: ‖φ‖², if the caller
         keeps it (an episode's target φ is the same for all its trials)."""
         norm = float(phi @ phi) if norm is None else norm
@@ -128,9 +137,9 @@ class CACLA:
         error = np.asarray(action, dtype=float) - phi @ self.actor_weights
         dger(rate / norm, phi, error, a=self.actor_weights, overwrite_a=True)
 
-
-    def step(self, phis: np.ndarray, norm: float, action: np.ndarray, reward: float,
-             critic_rate: float, actor_rate: float) -> tuple[float, list[float]]:
+    def step(
+        self, phis: np.ndarray, norm: float, action: np.ndarray, reward: float, critic_rate: float, actor_rate: float
+    ) -> tuple[float, list[float]]:
         """:meth:`update` at φ and, if ``phis`` = [φ φ̂] (M, 2) in Fortran order rather than φ (M,),
         :meth:`hindsight` at φ̂ after it: the same steps (to rounding) in one read and one
         rank-2 write of the weights instead of three matrix-vector passes and three updates.

@@ -21,8 +21,14 @@ def write_header_npz(path: str | os.PathLike, header: dict, **arrays: np.ndarray
     return path
 
 
-def read_header_npz(path: str | os.PathLike, what: str, fmt: str, versions: Iterable[int],
-                    arrays: Iterable[str], error: type[ValueError]) -> tuple[dict, dict[str, np.ndarray]]:
+def read_header_npz(
+    path: str | os.PathLike,
+    what: str,
+    fmt: str,
+    versions: Iterable[int],
+    arrays: Iterable[str],
+    error: type[ValueError],
+) -> tuple[dict, dict[str, np.ndarray]]:
     """The header (format and version checked) and the named arrays of a file, or ``error`` saying
     what is wrong with it (``what``: e.g. "policy", in the messages)."""
     path, versions = Path(path), tuple(versions)
@@ -39,6 +45,7 @@ def read_header_npz(path: str | os.PathLike, what: str, fmt: str, versions: Iter
     if header.get("format") != fmt:
         raise error(f"{path} is not a softarm {what} (format {header.get('format')!r})")
     if header.get("version") not in versions:
-        raise error(f"{path} has {what} version {header.get('version')!r}; this build reads "
-                    f"{', '.join(map(str, versions))}")
+        raise error(
+            f"{path} has {what} version {header.get('version')!r}; this build reads {', '.join(map(str, versions))}"
+        )
     return header, loaded

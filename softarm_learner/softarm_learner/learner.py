@@ -120,5 +120,4 @@ class Learner(ABC):
     def check_layout(self, layout: ArmLayout) -> None:
         """Raise ValueError unless this learner drives an arm of ``layout``'s structure."""
         if not self.layout.same_structure(layout):
-            raise ValueError(f"the policy is for {self.layout.describe()}, but the graph runs "
-                             f"{layout.describe()}")
+            raise ValueError(f"the policy is for {self.layout.describe()}, but the graph runs {layout.describe()}")

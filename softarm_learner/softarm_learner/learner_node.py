@@ -116,61 +116,123 @@ from .target_session import (
 )
 
 # docs/DESIGN.md §10: every publisher of a topic offers reliable, volatile, keep-last.
-QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.VOLATILE)
+QOS = QoSProfile(
+    depth=10,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 POLL_S = 0.05  # wall-clock granularity of every wait (pre-emption, clock and shutdown checks)
 REPUBLISH_S = 0.5  # wall time between re-publications of an action the CPG has not confirmed
 HANDOVER_TIMEOUT_S = 10.0  # a pre-empted session stops within ~POLL_S; this is a safety net
 # Requests wait in DDS until an executor thread takes them; the default depth of 10 dropped all
 # but 10 of a burst. Keep-last (not keep-all) so a flood is bounded in memory.
 SERVICE_QOS_DEPTH = 1000
-SERVICE_QOS = QoSProfile(depth=SERVICE_QOS_DEPTH, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+SERVICE_QOS = QoSProfile(
+    depth=SERVICE_QOS_DEPTH,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # joint_states come at 100 Hz x time_scale (500 a wall second at 5x): a queue of 10 overflows in a
 # 20 ms stall of this process's executor on a loaded machine. The C++ reader keeps 500 meanwhile.
-JOINT_QOS = QoSProfile(depth=500, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
+JOINT_QOS = QoSProfile(
+    depth=500,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 JOINT_HISTORY = 20000  # joint_states samples kept: > one CPG period at 1 kHz x time_scale 10
 DEFAULT_CPG_FREQUENCY_HZ = 1.0  # until cpg_node's frequency_hz shows on /parameter_events
 
 
 PARAMS = [
-    Param("modules", 1, "modules of the arm in series (three tendons each): a policy for another layout is "
-          "refused", (1, 100), read_only=True),
-    Param("policy_dir", "", "the only directory policy files are read from and written to (symlinks and .. "
-          "resolved; no directory below it is created); '' = the directories of policy_file and save_file as "
-          "given at start-up", read_only=True),
-    Param("policy_file", "", "policy .npz loaded at start and by learner/reload_policy ('' = none, ~ expands); "
-          "must lie in policy_dir"),
-    Param("save_file", "", "where learner/save_policy and shutdown write the policy ('' = policy_file); must "
-          "lie in policy_dir"),
+    Param(
+        "modules",
+        1,
+        "modules of the arm in series (three tendons each): a policy for another layout is refused",
+        (1, 100),
+        read_only=True,
+    ),
+    Param(
+        "policy_dir",
+        "",
+        "the only directory policy files are read from and written to (symlinks and .. "
+        "resolved; no directory below it is created); '' = the directories of policy_file and save_file as "
+        "given at start-up",
+        read_only=True,
+    ),
+    Param(
+        "policy_file",
+        "",
+        "policy .npz loaded at start and by learner/reload_policy ('' = none, ~ expands); must lie in policy_dir",
+    ),
+    Param(
+        "save_file",
+        "",
+        "where learner/save_policy and shutdown write the policy ('' = policy_file); must lie in policy_dir",
+    ),
     Param("save_on_shutdown", True, "save the policy on shutdown if a learn request updated it"),
-    Param("settle_time_s", 2.0, "dead time after publishing an action before features count, node-clock s "
-          "(CPG and arm ~1 s, plus one estimator period)", (0.0, 600.0)),
+    Param(
+        "settle_time_s",
+        2.0,
+        "dead time after publishing an action before features count, node-clock s "
+        "(CPG and arm ~1 s, plus one estimator period)",
+        (0.0, 600.0),
+    ),
     Param("settle_threshold", 0.8, "settledness the estimator must report for features to count", (0.0, 1.0)),
-    Param("iteration_timeout_s", 30.0, "wall-clock safety: fail a request when one iteration gets no settled "
-          "features (or no CPG subscriber, or no clock) within this, s", (0.1, 3600.0)),
+    Param(
+        "iteration_timeout_s",
+        30.0,
+        "wall-clock safety: fail a request when one iteration gets no settled "
+        "features (or no CPG subscriber, or no clock) within this, s",
+        (0.1, 3600.0),
+    ),
     Param("default_max_iterations", 50, "learn budget of a request with max_iterations = 0", (1, 1000000)),
-    Param("default_tolerance", 0.05, "learning stops below this error |R| when a request says tolerance = 0",
-          (1e-6, 5.0)),
+    Param(
+        "default_tolerance", 0.05, "learning stops below this error |R| when a request says tolerance = 0", (1e-6, 5.0)
+    ),
     Param("learning_rate", 0.2, "CACLA rate of critic and actors (normalised step, see cacla.py)", (1e-6, 1.0)),
-    Param("known_tolerance", 0.1, "targets may lie this far outside the policy's workspace box, in box widths",
-          (0.0, 10.0)),
-    Param("explore_h", 0.1, "exploration σ(R) = h/(1+exp(c(R+b))): h, the largest σ (unit action box); "
-          "smaller than the batch experiment's 0.2 because the node refines a trained policy", (1e-6, 1.0)),
+    Param(
+        "known_tolerance",
+        0.1,
+        "targets may lie this far outside the policy's workspace box, in box widths",
+        (0.0, 10.0),
+    ),
+    Param(
+        "explore_h",
+        0.1,
+        "exploration σ(R) = h/(1+exp(c(R+b))): h, the largest σ (unit action box); "
+        "smaller than the batch experiment's 0.2 because the node refines a trained policy",
+        (1e-6, 1.0),
+    ),
     Param("explore_b", 0.2, "exploration bias b: σ = h/2 at error b", (1e-6, 5.0)),
     Param("explore_c", 22.0, "exploration steepness c", (1e-3, 1000.0)),
     Param("hindsight", True, "also teach the actors the achieved features as a target (see cacla.py)"),
-    Param("refine", "cacla", f"how learn mode refines an action: {' | '.join(REFINERS)} (cacla: CACLA's Gaussian "
-          "exploration; broyden: Broyden/Levenberg-Marquardt steps in the action box from the policy's own "
-          "Jacobian, no arm trials for it); every trial also teaches the policy"),
+    Param(
+        "refine",
+        "cacla",
+        f"how learn mode refines an action: {' | '.join(REFINERS)} (cacla: CACLA's Gaussian "
+        "exploration; broyden: Broyden/Levenberg-Marquardt steps in the action box from the policy's own "
+        "Jacobian, no arm trials for it); every trial also teaches the policy",
+    ),
     Param("seed", -1, "exploration random seed (-1 = from the OS)", (-1, 2**31 - 1), read_only=True),
-    Param("motion_check", True, "count features only if every tendon on joint_states moved with about the "
-          "commanded amplitude over the CPG period before them (a still arm looks settled too)"),
-    Param("motion_check_tolerance", 0.3, "allowed relative deviation of each tendon's peak-to-peak from 2·A",
-          (0.01, 10.0)),
-    Param("cpg_node", "cpg_node", "CPG node whose /parameter_events confirm that it applies a published action "
-          "(relative to this node's namespace, or absolute)", read_only=True),
+    Param(
+        "motion_check",
+        True,
+        "count features only if every tendon on joint_states moved with about the "
+        "commanded amplitude over the CPG period before them (a still arm looks settled too)",
+    ),
+    Param(
+        "motion_check_tolerance", 0.3, "allowed relative deviation of each tendon's peak-to-peak from 2·A", (0.01, 10.0)
+    ),
+    Param(
+        "cpg_node",
+        "cpg_node",
+        "CPG node whose /parameter_events confirm that it applies a published action "
+        "(relative to this node's namespace, or absolute)",
+        read_only=True,
+    ),
 ]
 
 
@@ -234,8 +296,9 @@ class LearnerNode(Node):
         super().__init__("learner_node", namespace="softarm")
         declare_parameters(self, PARAMS)
         if self._param("refine") not in REFINERS:
-            raise ParameterError(f"parameter 'refine' must be one of {', '.join(REFINERS)}, got "
-                                 f"{str(self._param('refine'))[:32]!r}")
+            raise ParameterError(
+                f"parameter 'refine' must be one of {', '.join(REFINERS)}, got {str(self._param('refine'))[:32]!r}"
+            )
         accept_integers_for_doubles(self)  # `ros2 param set ... settle_time_s 3` means 3.0
         self._layout = ArmLayout.uniform(int(self._param("modules")))
         # cpg_node's parameters that hold the action in force (amplitudes in m, phases in degrees).
@@ -253,8 +316,9 @@ class LearnerNode(Node):
         self._features_cond = threading.Condition()
         self._latest: _FeatureSample | None = None
         self._feature_seq = 0
-        self._features_sub = self.create_subscription(Float64MultiArray, "estimator/features", self._on_features,
-                                                      QOS, callback_group=features_group)
+        self._features_sub = self.create_subscription(
+            Float64MultiArray, "estimator/features", self._on_features, QOS, callback_group=features_group
+        )
         # Delivery check for cpg/params. A volatile sample sent while the CPG's subscription has not
         # yet matched this publisher (discovery is not symmetric: get_subscription_count() can
         # already be 1) is silently lost. cpg_node routes every accepted cpg/params message through
@@ -265,15 +329,25 @@ class LearnerNode(Node):
         self._cpg_applied: dict[str, tuple[float, int]] = {}
         self._cpg_events = 0
         self._cpg_frequency_hz = DEFAULT_CPG_FREQUENCY_HZ
-        self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event,
-                                 qos_profile_parameter_events, callback_group=features_group)
+        self.create_subscription(
+            ParameterEvent,
+            "/parameter_events",
+            self._on_parameter_event,
+            qos_profile_parameter_events,
+            callback_group=features_group,
+        )
         # What the tendons do (sim_node / motor_node): the motion check's evidence.
         self._joints_lock = threading.Lock()
         self._joints: deque[tuple[int, np.ndarray]] = deque(maxlen=JOINT_HISTORY)
         self._joint_names = [f"tendon_{j + 1}" for j in range(self._layout.n_tendons)]
         self._joint_index: tuple[tuple[str, ...], list[int] | None] = ((), None)
-        self._joints_sub = self.create_subscription(JointState, "joint_states", self._on_joint_states, JOINT_QOS,
-                                                    callback_group=MutuallyExclusiveCallbackGroup())
+        self._joints_sub = self.create_subscription(
+            JointState,
+            "joint_states",
+            self._on_joint_states,
+            JOINT_QOS,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
 
         self._policy: Policy | None = None
         self._policy_path: Path | None = None
@@ -290,20 +364,33 @@ class LearnerNode(Node):
         self._remove_orphans()
         self._load_policy()
 
-        self.create_service(SetTarget, "learner/set_target", self._on_set_target, qos_profile=SERVICE_QOS,
-                            callback_group=self._request_group)
+        self.create_service(
+            SetTarget,
+            "learner/set_target",
+            self._on_set_target,
+            qos_profile=SERVICE_QOS,
+            callback_group=self._request_group,
+        )
         # Not destroyed explicitly (unlike ros2/examples' destroy()): jazzy's MultiThreadedExecutor
         # may still run a handler it queued before shutdown, and one that takes from a destroyed
         # server leaves "exception was never retrieved" on stderr. It goes with the process.
         self._reach_server = ActionServer(
-            self, ReachTarget, "learner/reach_target", execute_callback=self._execute_goal,
-            goal_callback=self._on_goal, handle_accepted_callback=self._on_goal_accepted,
-            cancel_callback=self._on_cancel, goal_service_qos_profile=SERVICE_QOS,
-            callback_group=self._request_group)
-        self.create_service(Trigger, "learner/save_policy", self._on_save, qos_profile=SERVICE_QOS,
-                            callback_group=admin_group)
-        self.create_service(Trigger, "learner/reload_policy", self._on_reload, qos_profile=SERVICE_QOS,
-                            callback_group=admin_group)
+            self,
+            ReachTarget,
+            "learner/reach_target",
+            execute_callback=self._execute_goal,
+            goal_callback=self._on_goal,
+            handle_accepted_callback=self._on_goal_accepted,
+            cancel_callback=self._on_cancel,
+            goal_service_qos_profile=SERVICE_QOS,
+            callback_group=self._request_group,
+        )
+        self.create_service(
+            Trigger, "learner/save_policy", self._on_save, qos_profile=SERVICE_QOS, callback_group=admin_group
+        )
+        self.create_service(
+            Trigger, "learner/reload_policy", self._on_reload, qos_profile=SERVICE_QOS, callback_group=admin_group
+        )
         policy = f"policy {self._policy_path}" if self._policy else "NO POLICY (requests are refused)"
         self.get_logger().info(
             f"learner_node ready with {policy} for {self._layout.describe()}; "
@@ -312,7 +399,8 @@ class LearnerNode(Node):
             f"publishing {self._cpg_pub.topic_name} and {self._progress_pub.topic_name}, "
             f"reading {self._features_sub.topic_name} (settle {self._param('settle_time_s')} s, "
             f"settledness >= {self._param('settle_threshold')}, "
-            f"{'sim' if self._param('use_sim_time') else 'wall'} time)")
+            f"{'sim' if self._param('use_sim_time') else 'wall'} time)"
+        )
 
     # --- parameters and policy file --------------------------------------------------------
     def _param(self, name: str) -> Any:
@@ -336,8 +424,10 @@ class LearnerNode(Node):
             for p in (self._policy_file(), self._save_path()):
                 if p is not None and (root := Path(os.path.realpath(p)).parent) not in roots:
                     roots.append(root)
-        self.get_logger().info(f"policy files confined to {', '.join(map(str, roots)) or 'nothing'} "
-                               f"(policy_dir{'' if explicit else ' unset: the start-up paths'})")
+        self.get_logger().info(
+            f"policy files confined to {', '.join(map(str, roots)) or 'nothing'} "
+            f"(policy_dir{'' if explicit else ' unset: the start-up paths'})"
+        )
         return roots
 
     def _confine(self, path: Path) -> Path:
@@ -351,8 +441,9 @@ class LearnerNode(Node):
     def _check_policy_paths(self, params: list[Parameter]) -> SetParametersResult:
         for p in params:
             if p.name == "refine" and p.value not in REFINERS:
-                return SetParametersResult(successful=False, reason=f"refine must be one of {', '.join(REFINERS)}, "
-                                                                    f"got {str(p.value)[:32]!r}")
+                return SetParametersResult(
+                    successful=False, reason=f"refine must be one of {', '.join(REFINERS)}, got {str(p.value)[:32]!r}"
+                )
             if p.name in ("policy_file", "save_file") and isinstance(p.value, str) and p.value.strip():
                 try:
                     self._confine(Path(p.value.strip()))
@@ -398,8 +489,9 @@ class LearnerNode(Node):
             discarded = self._dirty
             self._policy, self._policy_path, self._dirty = policy, path, False
         enc = policy.agent.encoder
-        msg = (f"loaded policy {path}: {enc.size} RBF features ({enc.centers}/dim), "
-               f"metadata {policy.metadata}" + ("; unsaved learning discarded" if discarded else ""))
+        msg = f"loaded policy {path}: {enc.size} RBF features ({enc.centers}/dim), metadata {policy.metadata}" + (
+            "; unsaved learning discarded" if discarded else ""
+        )
         self.get_logger().info(msg)
         return True, msg
 
@@ -415,8 +507,10 @@ class LearnerNode(Node):
                 target = self._confine(path)
                 if not target.parent.is_dir():
                     if target.parent not in self._policy_roots:
-                        raise PolicyPathError(f"directory {target.parent} does not exist (learner_node creates "
-                                              f"no directories below policy_dir)")
+                        raise PolicyPathError(
+                            f"directory {target.parent} does not exist (learner_node creates "
+                            f"no directories below policy_dir)"
+                        )
                     target.parent.mkdir(parents=True, exist_ok=True)  # the configured root itself
                 policy.save(target)  # atomic: a crash leaves the previous file intact
             except (OSError, ValueError) as exc:  # PolicyPathError, PolicyError (non-finite weights)
@@ -430,11 +524,19 @@ class LearnerNode(Node):
 
     # --- requests: one start path for both front ends -------------------------------------------
     def _defaults(self) -> RequestDefaults:
-        return RequestDefaults(int(self._param("default_max_iterations")), float(self._param("default_tolerance")),
-                               float(self._param("known_tolerance")))
+        return RequestDefaults(
+            int(self._param("default_max_iterations")),
+            float(self._param("default_tolerance")),
+            float(self._param("known_tolerance")),
+        )
 
-    def _start(self, fields: RequestFields, origin: str, admit: Callable[[], str] | None = None,
-               on_iteration: Callable[[TargetSession, Iteration], None] | None = None) -> _Run:
+    def _start(
+        self,
+        fields: RequestFields,
+        origin: str,
+        admit: Callable[[], str] | None = None,
+        on_iteration: Callable[[TargetSession, Iteration], None] | None = None,
+    ) -> _Run:
         """Validate ``fields``, pre-empt the running request, wait until it lets go, and start a worker
         on the new one. Raises :class:`Refusal` (logged), also when ``admit()`` names a reason: it is
         asked under the start lock, so nothing can be installed between its answer and this start."""
@@ -450,21 +552,30 @@ class LearnerNode(Node):
                 raise
             settings = LearnSettings(
                 rate=float(self._param("learning_rate")),
-                exploration=Exploration(float(self._param("explore_h")), float(self._param("explore_b")),
-                                        float(self._param("explore_c"))),
-                hindsight=bool(self._param("hindsight")), refine=str(self._param("refine")))
+                exploration=Exploration(
+                    float(self._param("explore_h")), float(self._param("explore_b")), float(self._param("explore_c"))
+                ),
+                hindsight=bool(self._param("hindsight")),
+                refine=str(self._param("refine")),
+            )
             run = _Run(TargetSession(request, self._policy, settings, self._rng, rid), on_iteration=on_iteration)
             old, preempted = self._slot.install(run.session)
             if old is not None:
                 if preempted:
-                    self.get_logger().info(f"request #{rid} pre-empts request #{old.request_id}; waiting for it "
-                                           f"to stop")
+                    self.get_logger().info(
+                        f"request #{rid} pre-empts request #{old.request_id}; waiting for it to stop"
+                    )
                 # Never two sessions publishing cpg/params: the old one lets go within ~POLL_S.
                 if not old.done.wait(HANDOVER_TIMEOUT_S):
-                    self.get_logger().error(f"request #{old.request_id} did not stop within "
-                                            f"{HANDOVER_TIMEOUT_S:g} s; starting #{rid} anyway")
-            budget = "1 step" if request.mode == "reproduce" else (
-                f"<= {request.max_iterations} iterations, tolerance {request.tolerance:g}")
+                    self.get_logger().error(
+                        f"request #{old.request_id} did not stop within "
+                        f"{HANDOVER_TIMEOUT_S:g} s; starting #{rid} anyway"
+                    )
+            budget = (
+                "1 step"
+                if request.mode == "reproduce"
+                else (f"<= {request.max_iterations} iterations, tolerance {request.tolerance:g}")
+            )
             self.get_logger().info(f"request #{rid}: {request.mode} {request.describe()} ({budget}, {origin})")
             run.worker = threading.Thread(target=self._drive, args=(run,), name=f"learner-request-{rid}", daemon=True)
             run.worker.start()
@@ -493,14 +604,19 @@ class LearnerNode(Node):
         session = run.session
         if not session.request.wait:
             resp.success = True
-            resp.message = (f"accepted as request #{session.request_id}{run.note}; progress on "
-                            f"{self._progress_pub.topic_name}")
+            resp.message = (
+                f"accepted as request #{session.request_id}{run.note}; progress on {self._progress_pub.topic_name}"
+            )
             return resp
         self._wait_done(run)
         out = session.outcome()
         resp.success, resp.message = out.success, out.message + run.note
-        resp.achieved, resp.error, resp.iterations, resp.cpg_params = out.achieved, out.error, out.iterations, \
-            out.cpg_params
+        resp.achieved, resp.error, resp.iterations, resp.cpg_params = (
+            out.achieved,
+            out.error,
+            out.iterations,
+            out.cpg_params,
+        )
         return resp
 
     # --- learner/reach_target ------------------------------------------------------------------
@@ -530,8 +646,9 @@ class LearnerNode(Node):
         return CancelResponse.ACCEPT
 
     def _execute_goal(self, goal_handle: ServerGoalHandle) -> ReachTarget.Result:
-        result = ReachTarget.Result(success=False, achieved=[math.nan] * 5, error=math.nan,
-                                    cpg_params=[math.nan] * self._layout.action_size)
+        result = ReachTarget.Result(
+            success=False, achieved=[math.nan] * 5, error=math.nan, cpg_params=[math.nan] * self._layout.action_size
+        )
 
         def admit() -> str:  # a goal aborted or canceled while queued must not pre-empt anything
             if goal_handle.is_cancel_requested:
@@ -540,10 +657,16 @@ class LearnerNode(Node):
 
         def feedback(session: TargetSession, it: Iteration) -> None:
             best = session.best
-            goal_handle.publish_feedback(ReachTarget.Feedback(
-                iteration=it.index, error=float(it.error), best_error=float(best.error if best else it.error),
-                sigma=float(it.sigma), action=[float(v) for v in it.action],
-                achieved=[float(v) for v in it.achieved]))
+            goal_handle.publish_feedback(
+                ReachTarget.Feedback(
+                    iteration=it.index,
+                    error=float(it.error),
+                    best_error=float(best.error if best else it.error),
+                    sigma=float(it.sigma),
+                    action=[float(v) for v in it.action],
+                    achieved=[float(v) for v in it.achieved],
+                )
+            )
 
         try:
             run = self._start(goal_handle.request, "learner/reach_target", admit, feedback)
@@ -565,8 +688,12 @@ class LearnerNode(Node):
         out = session.outcome()
         canceled = run.cancel.is_set() and session.state == PREEMPTED
         result.success, result.message = out.success, out.message + run.note
-        result.achieved, result.error, result.iterations, result.cpg_params = out.achieved, out.error, \
-            out.iterations, out.cpg_params
+        result.achieved, result.error, result.iterations, result.cpg_params = (
+            out.achieved,
+            out.error,
+            out.iterations,
+            out.cpg_params,
+        )
         if canceled:
             best = session.best
             if best is not None:  # the arm is (or should be) on the best action: report that one
@@ -597,8 +724,10 @@ class LearnerNode(Node):
             current = self._slot.current
             if self._slot.busy() and current is not None:
                 resp.success = False
-                resp.message = (f"request #{current.request_id} is running: wait for it (or pre-empt it with a "
-                                f"reproduce request) before reloading the policy")
+                resp.message = (
+                    f"request #{current.request_id} is running: wait for it (or pre-empt it with a "
+                    f"reproduce request) before reloading the policy"
+                )
                 return resp
             resp.success, resp.message = self._load_policy()
         return resp
@@ -607,8 +736,11 @@ class LearnerNode(Node):
     def _on_features(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)
         if data.size < 6:
-            self.get_logger().warning(f"ignoring {self._features_sub.topic_name} with {data.size} values "
-                                      f"(need Ax, Ay, Az, φYX, φZX, settledness)", throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                f"ignoring {self._features_sub.topic_name} with {data.size} values "
+                f"(need Ax, Ay, Az, φYX, φZX, settledness)",
+                throttle_duration_sec=5.0,
+            )
             return
         stamp = self.get_clock().now().nanoseconds
         # Float64MultiArray has no header: receipt time stands in for the data time unless the
@@ -642,8 +774,7 @@ class LearnerNode(Node):
         names = tuple(msg.name)
         cached_names, index = self._joint_index
         if names != cached_names:
-            index = ([names.index(j) for j in self._joint_names] if set(self._joint_names) <= set(names)
-                     else None)
+            index = [names.index(j) for j in self._joint_names] if set(self._joint_names) <= set(names) else None
             self._joint_index = (names, index)
         if index is None or len(msg.position) < len(names):
             return
@@ -659,8 +790,10 @@ class LearnerNode(Node):
         if any(name not in applied or applied[name][1] <= since for name in names):
             return False
         amp_ok = all(abs(applied[name][0] - a) <= 1e-9 for name, a in zip(names[:n], action[:n]))
-        phase_ok = all(abs((applied[name][0] - math.degrees(a) + 180.0) % 360.0 - 180.0) <= 1e-6
-                       for name, a in zip(names[n:], action[n:]))
+        phase_ok = all(
+            abs((applied[name][0] - math.degrees(a) + 180.0) % 360.0 - 180.0) <= 1e-6
+            for name, a in zip(names[n:], action[n:])
+        )
         return amp_ok and phase_ok
 
     def _motion_problem(self, action: np.ndarray, stamp_ns: int, settled_ns: int) -> tuple[str, bool]:
@@ -689,13 +822,17 @@ class LearnerNode(Node):
         window.reverse()
         if newest is None or newest < settled_ns:
             lag = "none received" if newest is None else f"newest {(stamp_ns - newest) / 1e9:.2f} s before the features"
-            return (f"no {topic} after the dead time ({lag}): the motion cannot be checked (is sim_node or "
-                    f"motor_node running? motion_check false skips it)"), True
+            return (
+                f"no {topic} after the dead time ({lag}): the motion cannot be checked (is sim_node or "
+                f"motor_node running? motion_check false skips it)"
+            ), True
         span = window[-1][0] - window[0][0] if window else 0
         if len(window) < 5 or span < 0.8 * period_ns:
-            return (f"no {topic} covering a CPG period before the features ({len(window)} samples over "
-                    f"{span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked (samples "
-                    f"dropped? motion_check false skips it)"), False
+            return (
+                f"no {topic} covering a CPG period before the features ({len(window)} samples over "
+                f"{span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked (samples "
+                f"dropped? motion_check false skips it)"
+            ), False
         x = np.array([x for _, x in window])
         ptp = x.max(axis=0) - x.min(axis=0)
         want = 2.0 * np.asarray(action[: self._layout.n_tendons])
@@ -703,9 +840,11 @@ class LearnerNode(Node):
         if not bad:
             return "", False
         what = ", ".join(f"{self._joint_names[j]} {ptp[j] * 1e3:.2f} mm (2A = {want[j] * 1e3:.2f} mm)" for j in bad[:4])
-        return (f"the tendons do not move with the commanded amplitude: peak-to-peak over "
-                f"{period_ns / 1e9:g} s {what}, tolerance {tol:.0%} (arm still, CPG not driving it, or "
-                f"another action running)"), False
+        return (
+            f"the tendons do not move with the commanded amplitude: peak-to-peak over "
+            f"{period_ns / 1e9:g} s {what}, tolerance {tol:.0%} (arm still, CPG not driving it, or "
+            f"another action running)"
+        ), False
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -726,8 +865,10 @@ class LearnerNode(Node):
                 time.sleep(POLL_S)
 
         # A volatile message published before the CPG's subscription matched would be lost.
-        wait_until(lambda: self._cpg_pub.get_subscription_count() > 0,
-                   f"no subscriber on {self._cpg_pub.topic_name} (is cpg_node running?)")
+        wait_until(
+            lambda: self._cpg_pub.get_subscription_count() > 0,
+            f"no subscriber on {self._cpg_pub.topic_name} (is cpg_node running?)",
+        )
         # With use_sim_time the clock reads 0 until the first /clock message.
         wait_until(lambda: self._now_ns() > 0, "node clock still at 0 (use_sim_time is true: is /clock published?)")
 
@@ -745,8 +886,11 @@ class LearnerNode(Node):
                 last_sent = time.monotonic()
             return False
 
-        wait_until(applied, f"{self._cpg_fqn} did not confirm the action {np.round(action, 5).tolist()} "
-                            f"(no matching /parameter_events since it was published: is cpg_node running?)")
+        wait_until(
+            applied,
+            f"{self._cpg_fqn} did not confirm the action {np.round(action, 5).tolist()} "
+            f"(no matching /parameter_events since it was published: is cpg_node running?)",
+        )
 
     def _measure(self, action: np.ndarray, session: TargetSession) -> np.ndarray:
         """Publish ``action``, then wait for settled features of the motion it makes."""
@@ -764,35 +908,50 @@ class LearnerNode(Node):
             while True:
                 self._check_abort(session)
                 if not self._cpg_applies(action):
-                    raise MeasurementFailed(f"{self._cpg_fqn}'s parameters no longer hold the action during its "
-                                            f"measurement (cpg_node restarted, or another cpg/params publisher)")
+                    raise MeasurementFailed(
+                        f"{self._cpg_fqn}'s parameters no longer hold the action during its "
+                        f"measurement (cpg_node restarted, or another cpg/params publisher)"
+                    )
                 now = self._now_ns()
                 if now < t_pub:  # the clock jumped back (sim reset, bag loop): restart the dead time
                     t_pub, seq0 = now, self._feature_seq
                 s = self._latest
-                if (s is not None and s.seq > seq0 and s.stamp_ns >= t_pub + settle_ns
-                        and s.settledness >= threshold and np.all(np.isfinite(s.features))):
+                if (
+                    s is not None
+                    and s.seq > seq0
+                    and s.stamp_ns >= t_pub + settle_ns
+                    and s.settledness >= threshold
+                    and np.all(np.isfinite(s.features))
+                ):
                     motion, again = self._motion_problem(action, s.stamp_ns, t_pub + settle_ns)
                     if not motion:
                         return s.features.copy()
                     if not again:
                         seq0 = s.seq  # judge the next sample
                 if time.monotonic() > deadline:
-                    raise MeasurementFailed(f"{motion} (within {timeout:g} s)" if motion else
-                                            self._describe_wait(s, seq0, t_pub, settle_ns, threshold, timeout))
+                    raise MeasurementFailed(
+                        f"{motion} (within {timeout:g} s)"
+                        if motion
+                        else self._describe_wait(s, seq0, t_pub, settle_ns, threshold, timeout)
+                    )
                 self._features_cond.wait(POLL_S)
 
-    def _describe_wait(self, s: _FeatureSample | None, seq0: int, t_pub: int, settle_ns: int,
-                       threshold: float, timeout: float) -> str:
+    def _describe_wait(
+        self, s: _FeatureSample | None, seq0: int, t_pub: int, settle_ns: int, threshold: float, timeout: float
+    ) -> str:
         topic = self._features_sub.topic_name
         waited = (self._now_ns() - t_pub) / 1e9
         if s is None or s.seq <= seq0:
             return f"no message on {topic} within {timeout:g} s (is estimator_node running?)"
         if waited * 1e9 < settle_ns:
-            return (f"node clock advanced only {waited:.2f} s of the {settle_ns / 1e9:g} s dead time within "
-                    f"{timeout:g} s wall (sim time stalled, or settle_time_s too long for iteration_timeout_s?)")
-        return (f"no settled features on {topic} within {timeout:g} s: last settledness {s.settledness:.3f} "
-                f"< settle_threshold {threshold:g}")
+            return (
+                f"node clock advanced only {waited:.2f} s of the {settle_ns / 1e9:g} s dead time within "
+                f"{timeout:g} s wall (sim time stalled, or settle_time_s too long for iteration_timeout_s?)"
+            )
+        return (
+            f"no settled features on {topic} within {timeout:g} s: last settledness {s.settledness:.3f} "
+            f"< settle_threshold {threshold:g}"
+        )
 
     def _drive(self, run: _Run) -> None:
         """Worker thread: run the session's iterations through the graph (the same loop as the batch
@@ -816,13 +975,18 @@ class LearnerNode(Node):
                     if bad:
                         guard.restore()
                 if bad:  # an overflow must neither steer the arm nor be saved
-                    s.fail(f"iteration {it.index}'s update made the policy's weights non-finite; they are restored "
-                           f"to before it", even_if_finished=True)
+                    s.fail(
+                        f"iteration {it.index}'s update made the policy's weights non-finite; they are restored "
+                        f"to before it",
+                        even_if_finished=True,
+                    )
                     log.error(f"request #{rid}: update gave non-finite weights (error {it.error:.4g}); undone")
                     return
             self._dirty = self._dirty or s.updates > 0
-            log.info(f"request #{rid} {s.request.mode} iteration {it.index}/{s.request.max_iterations}: "
-                     f"error {it.error:.4f} σ {it.sigma:.3g} action {np.round(it.action, 5).tolist()}")
+            log.info(
+                f"request #{rid} {s.request.mode} iteration {it.index}/{s.request.max_iterations}: "
+                f"error {it.error:.4f} σ {it.sigma:.3g} action {np.round(it.action, 5).tolist()}"
+            )
             self._publish_progress(s)
             if run.on_iteration is not None:
                 try:
@@ -832,8 +996,13 @@ class LearnerNode(Node):
 
         try:
             with threadpool_limits(limits=1):  # tiny vector ops: BLAS threads only cost here
-                run_session(session, _GraphPlant(self, session), self._policy_lock,
-                            before_measure=before_measure, after_record=after_record)
+                run_session(
+                    session,
+                    _GraphPlant(self, session),
+                    self._policy_lock,
+                    before_measure=before_measure,
+                    after_record=after_record,
+                )
         except Exception as exc:  # noqa: BLE001 - a worker must never die silently
             log.error(f"request #{rid}: internal error: {exc!r}")
             session.fail(f"internal error: {exc!r}")
@@ -892,11 +1061,18 @@ class LearnerNode(Node):
     def _publish_progress(self, session: TargetSession) -> None:
         values = session.progress()
         state = values["state"]
-        level = {FAILED: DiagnosticStatus.ERROR, PREEMPTED: DiagnosticStatus.WARN,
-                 BUDGET_SPENT: DiagnosticStatus.WARN}.get(state, DiagnosticStatus.OK)
-        status = DiagnosticStatus(level=level, name="softarm/learner_node", hardware_id="learner",
-                                  message=session.outcome().message,
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        level = {
+            FAILED: DiagnosticStatus.ERROR,
+            PREEMPTED: DiagnosticStatus.WARN,
+            BUDGET_SPENT: DiagnosticStatus.WARN,
+        }.get(state, DiagnosticStatus.OK)
+        status = DiagnosticStatus(
+            level=level,
+            name="softarm/learner_node",
+            hardware_id="learner",
+            message=session.outcome().message,
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )
         if not self.context.ok():
             return  # shutting down: nobody to tell
         array = DiagnosticArray(status=[status])
@@ -926,8 +1102,13 @@ def main(args: list[str] | None = None) -> int:
     # ends, but each new request pre-empts the running one (whose call then returns within
     # ~POLL_S), so a burst holds threads only briefly; requests beyond the threads wait in the
     # service queue (SERVICE_QOS_DEPTH), not lost.
-    return run_node(LearnerNode, "learner_node", args,
-                    executor=lambda: MultiThreadedExecutor(num_threads=16), cleanup=LearnerNode.close)
+    return run_node(
+        LearnerNode,
+        "learner_node",
+        args,
+        executor=lambda: MultiThreadedExecutor(num_threads=16),
+        cleanup=LearnerNode.close,
+    )
 
 
 if __name__ == "__main__":

@@ -72,17 +72,32 @@ class LocalLinearInverse(Learner):
         for what, arr in (("actions", self.pairs_actions), ("features", self.pairs_features)):
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"pair {what} must be finite")
-        self._weights = np.array([3.0 / math.sqrt(float(np.sum(self.amplitude_ranges ** 2)))] * 3 + [1.0, 1.0])
+        self._weights = np.array([3.0 / math.sqrt(float(np.sum(self.amplitude_ranges**2)))] * 3 + [1.0, 1.0])
         self._units = self.actions.to_unit(self.pairs_actions)
 
     @classmethod
-    def from_workspace(cls, actions: np.ndarray, features: np.ndarray, action_space: ActionSpace,
-                       amplitude_ranges: np.ndarray, layout: ArmLayout = SINGLE_MODULE,
-                       neighbours: int = DEFAULT_NEIGHBOURS, metadata: dict | None = None) -> LocalLinearInverse:
+    def from_workspace(
+        cls,
+        actions: np.ndarray,
+        features: np.ndarray,
+        action_space: ActionSpace,
+        amplitude_ranges: np.ndarray,
+        layout: ArmLayout = SINGLE_MODULE,
+        neighbours: int = DEFAULT_NEIGHBOURS,
+        metadata: dict | None = None,
+    ) -> LocalLinearInverse:
         """The inverse of measured pairs; the state box is theirs (as a policy's is SD1's)."""
         ok = np.all(np.isfinite(features), axis=1)
-        return cls(actions[ok], features[ok], action_space, amplitude_ranges,
-                   StateSpace.from_features(features[ok]), layout, neighbours, dict(metadata or {}))
+        return cls(
+            actions[ok],
+            features[ok],
+            action_space,
+            amplitude_ranges,
+            StateSpace.from_features(features[ok]),
+            layout,
+            neighbours,
+            dict(metadata or {}),
+        )
 
     @property
     def states(self) -> StateSpace:
@@ -125,8 +140,9 @@ class LocalLinearInverse(Learner):
         """One more measured pair (a learn trial): the map uses it from the next prediction on."""
         action, features = np.asarray(action, dtype=float), np.asarray(features, dtype=float)
         if action.shape != (self.actions.size,) or features.shape != (5,):
-            raise ValueError(f"a pair is ({self.actions.size},) action and (5,) features, got "
-                             f"{action.shape} and {features.shape}")
+            raise ValueError(
+                f"a pair is ({self.actions.size},) action and (5,) features, got {action.shape} and {features.shape}"
+            )
         if not (np.all(np.isfinite(action)) and np.all(np.isfinite(features))):
             return  # nothing measured: nothing to learn
         self.pairs_actions = np.vstack([self.pairs_actions, action])
@@ -138,26 +154,37 @@ class LocalLinearInverse(Learner):
         reward = settings.initial_reward if last_reward is None else last_reward
         a0, m = self.local_fit(target)  # one fit gives the start and the Jacobian
         inverse = m * (self._weights / residual_scale(self.amplitude_ranges))
-        return BroydenEpisode(self, target, settings, reward, teacher=PairEpisode(self, target, settings, reward),
-                              start=np.clip(a0, 0.0, 1.0), inverse=inverse)
+        return BroydenEpisode(
+            self,
+            target,
+            settings,
+            reward,
+            teacher=PairEpisode(self, target, settings, reward),
+            start=np.clip(a0, 0.0, 1.0),
+            inverse=inverse,
+        )
 
     # --- file -------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
         path = Path(path)
         header = {
-            "format": FORMAT, "version": VERSION, "layout": self.layout.to_dict(),
+            "format": FORMAT,
+            "version": VERSION,
+            "layout": self.layout.to_dict(),
             "action_space": {"low": list(self.actions.low), "high": list(self.actions.high)},
             "state_space": {"low": list(self.space.low), "width": list(self.space.width)},
             "amplitude_ranges": [float(v) for v in self.amplitude_ranges],
-            "neighbours": int(self.neighbours), "metadata": self.metadata,
+            "neighbours": int(self.neighbours),
+            "metadata": self.metadata,
         }
         return write_header_npz(path, header, actions=self.pairs_actions, features=self.pairs_features)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LocalLinearInverse:
         path = Path(path)
-        header, arrays = read_header_npz(path, "local-linear", FORMAT, (VERSION,), ("actions", "features"),
-                                         LocalLinearError)
+        header, arrays = read_header_npz(
+            path, "local-linear", FORMAT, (VERSION,), ("actions", "features"), LocalLinearError
+        )
         actions, features = arrays["actions"], arrays["features"]
         try:
             layout = ArmLayout.from_dict(header["layout"])
@@ -168,8 +195,9 @@ class LocalLinearInverse(Learner):
                 raise ValueError(f"amplitude_ranges must be 3 numbers > 0, got {header['amplitude_ranges']!r}")
             if actions.dtype.kind not in "fiu" or features.dtype.kind not in "fiu":
                 raise ValueError("pairs must be numbers")
-            return cls(actions, features, box, ranges, space, layout, int(header["neighbours"]),
-                       header.get("metadata", {}))
+            return cls(
+                actions, features, box, ranges, space, layout, int(header["neighbours"]), header.get("metadata", {})
+            )
         except KeyError as exc:
             raise LocalLinearError(f"{path} is not a valid local-linear file: header field {exc} missing") from exc
         except (TypeError, ValueError, AttributeError) as exc:
@@ -180,8 +208,9 @@ class PairEpisode(Episode):
     """The local-linear learner's own episode: it proposes the local fit's action and learns a
     trial by keeping it as one more pair (with ``hindsight``; no exploration of its own)."""
 
-    def __init__(self, learner: LocalLinearInverse, target: np.ndarray, settings: LearnSettings,
-                 last_reward: float) -> None:
+    def __init__(
+        self, learner: LocalLinearInverse, target: np.ndarray, settings: LearnSettings, last_reward: float
+    ) -> None:
         self.learner, self.target, self.settings = learner, target, settings
         self.last_reward = float(last_reward)
         self._reward = TargetReward(target, learner.amplitude_ranges)

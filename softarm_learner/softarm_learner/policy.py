@@ -44,8 +44,10 @@ class Policy(Learner):
 
     def __post_init__(self) -> None:
         if not self.actions.fits(self.layout):
-            raise ValueError(f"action box of {self.actions.size} components does not fit {self.layout.describe()} "
-                             f"({self.layout.action_size})")
+            raise ValueError(
+                f"action box of {self.actions.size} components does not fit {self.layout.describe()} "
+                f"({self.layout.action_size})"
+            )
         if self.agent.actor_weights.shape[1] != self.actions.size:
             raise ValueError(f"{self.agent.actor_weights.shape[1]} actors for {self.actions.size} action components")
 
@@ -58,8 +60,12 @@ class Policy(Learner):
         return self.actions.from_unit(self.agent.actor(self.agent.features(targets)))
 
     def episode(self, target: np.ndarray, settings: LearnSettings, last_reward: float | None = None) -> Episode:
-        return CACLAEpisode(self, np.asarray(target, dtype=float), settings,
-                            settings.initial_reward if last_reward is None else last_reward)
+        return CACLAEpisode(
+            self,
+            np.asarray(target, dtype=float),
+            settings,
+            settings.initial_reward if last_reward is None else last_reward,
+        )
 
     def save(self, path: str | os.PathLike) -> Path:
         path = Path(path)
@@ -86,15 +92,19 @@ class Policy(Learner):
         actor, critic = arrays["actor"], arrays["critic"]
         try:
             layout = ArmLayout.from_dict(header["layout"]) if "layout" in header else SINGLE_MODULE
-            space = StateSpace(tuple(_numbers(header["state_space"]["low"], "state_space low", 5)),
-                               tuple(_numbers(header["state_space"]["width"], "state_space width", 5)))
+            space = StateSpace(
+                tuple(_numbers(header["state_space"]["low"], "state_space low", 5)),
+                tuple(_numbers(header["state_space"]["width"], "state_space width", 5)),
+            )
             centers, width = header["rbf"]["centers"], _numbers([header["rbf"]["width"]], "rbf width", 1)[0]
             if not isinstance(centers, int) or isinstance(centers, bool):
                 raise ValueError(f"rbf centers must be an integer, got {centers!r}")
             encoder = RBFEncoder(space, centers, float(width))
             n = layout.action_size
-            actions = ActionSpace(tuple(_numbers(header["action_space"]["low"], "action_space low", n)),
-                                  tuple(_numbers(header["action_space"]["high"], "action_space high", n)))
+            actions = ActionSpace(
+                tuple(_numbers(header["action_space"]["low"], "action_space low", n)),
+                tuple(_numbers(header["action_space"]["high"], "action_space high", n)),
+            )
             ranges = _numbers(header["amplitude_ranges"], "amplitude_ranges", 3)
             if np.any(ranges <= 0.0):
                 raise ValueError(f"amplitude_ranges must be > 0 (the reward divides by them), got {ranges.tolist()}")
@@ -111,8 +121,11 @@ class Policy(Learner):
 
 def _numbers(value: object, what: str, size: int) -> np.ndarray:
     """A header list of ``size`` finite JSON numbers (a string of digits is not one)."""
-    if (not isinstance(value, list) or len(value) != size
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+    if (
+        not isinstance(value, list)
+        or len(value) != size
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
         raise ValueError(f"{what} must be a list of {size} numbers, got {str(value)[:80]}")
     arr = np.array(value, dtype=float)
     if not np.all(np.isfinite(arr)):

@@ -94,8 +94,10 @@ class RBFEncoder:
         """φ of one state from its :meth:`StateSpace.unit_one` coordinates (the learner's hot
         path computes them once for the box check and the encoding): the same numbers as
         :meth:`encode`. ``out``: a contiguous (centers⁵,) float array to write φ into."""
-        clipped = [u if p else 0.0 if u < 0.0 else 1.0 if u > 1.0 else u  # min(max()) costs 4x more
-                   for u, p in zip(unit, self._grid[3])]
+        clipped = [
+            u if p else 0.0 if u < 0.0 else 1.0 if u > 1.0 else u  # min(max()) costs 4x more
+            for u, p in zip(unit, self._grid[3])
+        ]
         return self._tensor(self._rows(np.array(clipped)), out)
 
 

@@ -47,8 +47,9 @@ MIN_STEP = 1e-6  # a smaller step would repeat the best action: explore around i
 LAMBDA_STALL = 1.0
 
 
-def start_episode(learner: Learner, target: np.ndarray, settings: LearnSettings,
-                  last_reward: float | None = None) -> Episode:
+def start_episode(
+    learner: Learner, target: np.ndarray, settings: LearnSettings, last_reward: float | None = None
+) -> Episode:
     """The learn episode ``settings.refine`` asks for: the learner's own (``cacla``), or Broyden
     steps that teach the learner through its own episode (``broyden``)."""
     episode = learner.episode(target, settings, last_reward)
@@ -95,9 +96,16 @@ def inverse_jacobian(learner: Learner, target: np.ndarray, scale: np.ndarray) ->
 class BroydenEpisode(Episode):
     """Levenberg–Marquardt steps with Broyden Jacobian updates on one target (module docstring)."""
 
-    def __init__(self, learner: Learner, target: np.ndarray, settings: LearnSettings, last_reward: float,
-                 teacher: Episode | None = None, start: np.ndarray | None = None,
-                 inverse: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        learner: Learner,
+        target: np.ndarray,
+        settings: LearnSettings,
+        last_reward: float,
+        teacher: Episode | None = None,
+        start: np.ndarray | None = None,
+        inverse: np.ndarray | None = None,
+    ) -> None:
         """``start``: the first unit action (default: the learner's prediction); ``inverse``:
         d unit action / d z at the target (default: :func:`inverse_jacobian`)."""
         self.learner, self.settings, self.teacher = learner, settings, teacher
@@ -105,8 +113,9 @@ class BroydenEpisode(Episode):
         self.last_reward = float(last_reward)
         self._scale = residual_scale(learner.amplitude_ranges)
         self._reward = TargetReward(self.target, learner.amplitude_ranges)
-        self._start = (learner.actions.to_unit(learner.predict(self.target)) if start is None
-                       else np.asarray(start, dtype=float))
+        self._start = (
+            learner.actions.to_unit(learner.predict(self.target)) if start is None else np.asarray(start, dtype=float)
+        )
         self._inverse = inverse
         self.jacobian: np.ndarray | None = None  # d z / d unit action (5, n), built at the first step
         self.damping = LAMBDA_START

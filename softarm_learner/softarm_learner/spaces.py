@@ -64,16 +64,23 @@ class ActionSpace:
         return oscillator_count(self.size)
 
     @classmethod
-    def for_layout(cls, layout: ArmLayout = SINGLE_MODULE, amplitude: tuple[float, float] = AMPLITUDE_M,
-                   tendon_phases_deg: tuple[tuple[float, float], ...] | None = None,
-                   inter_module_deg: tuple[float, float] = INTER_MODULE_DEG) -> ActionSpace:
+    def for_layout(
+        cls,
+        layout: ArmLayout = SINGLE_MODULE,
+        amplitude: tuple[float, float] = AMPLITUDE_M,
+        tendon_phases_deg: tuple[tuple[float, float], ...] | None = None,
+        inter_module_deg: tuple[float, float] = INTER_MODULE_DEG,
+    ) -> ActionSpace:
         """The same ranges for every module: ``tendon_phases_deg`` for its tendons 2..T relative to
         oscillator 1 (default: the paper's for three tendons, else nominal ± 20°), and
         ``inter_module_deg`` for the tendon 1 of modules 2..N."""
         t = int(layout.tendons_per_module)
         if tendon_phases_deg is None:
-            tendon_phases_deg = ((PHASE_21_DEG, PHASE_31_DEG) if t == 3 else
-                                 tuple((360.0 * i / t - 20.0, 360.0 * i / t + 20.0) for i in range(1, t)))
+            tendon_phases_deg = (
+                (PHASE_21_DEG, PHASE_31_DEG)
+                if t == 3
+                else tuple((360.0 * i / t - 20.0, 360.0 * i / t + 20.0) for i in range(1, t))
+            )
         if len(tendon_phases_deg) != t - 1:
             raise ValueError(f"need {t - 1} phase ranges (tendons 2..{t}), got {len(tendon_phases_deg)}")
         per_module = [tuple(inter_module_deg), *map(tuple, tendon_phases_deg)]
@@ -153,8 +160,9 @@ class StateSpace:
         return dims, np.asarray(self.low), np.asarray(self.width)
 
     @classmethod
-    def from_features(cls, features: np.ndarray, margin: float = 0.02,
-                      periodic_gap: float = np.deg2rad(45.0)) -> StateSpace:
+    def from_features(
+        cls, features: np.ndarray, margin: float = 0.02, periodic_gap: float = np.deg2rad(45.0)
+    ) -> StateSpace:
         """Smallest box holding a workspace dataset (N, 5), widened by ``margin`` of each range.
 
         A phase whose largest empty arc is below ``periodic_gap`` is treated as periodic.
@@ -218,4 +226,3 @@ class StateSpace:
             if not (periodic or -tolerance <= u <= hi):
                 return False
         return True
-

@@ -97,8 +97,10 @@ class TargetRequest:
 
     def describe(self) -> str:
         ax, ay, az, pyx, pzx = self.target
-        return (f"Ax={ax * 1e3:.2f} mm Ay={ay * 1e3:.2f} mm Az={az * 1e3:.2f} mm "
-                f"φYX={math.degrees(pyx):.1f}° φZX={math.degrees(pzx):.1f}°")
+        return (
+            f"Ax={ax * 1e3:.2f} mm Ay={ay * 1e3:.2f} mm Az={az * 1e3:.2f} mm "
+            f"φYX={math.degrees(pyx):.1f}° φZX={math.degrees(pzx):.1f}°"
+        )
 
 
 FIELD_NAMES = ("amplitude_x", "amplitude_y", "amplitude_z", "phase_yx", "phase_zx")
@@ -108,8 +110,9 @@ def validate_request(req: RequestFields, policy: Learner | None, defaults: Reque
     """Check a request against the loaded policy; raise :class:`Refusal` with the reason."""
     raw_mode = req.mode or ""
     if len(raw_mode) > MAX_MODE_LENGTH:
-        raise Refusal(f"mode is {len(raw_mode)} characters long (at most {MAX_MODE_LENGTH}): "
-                      f"{raw_mode[:MAX_MODE_LENGTH]!r}...")
+        raise Refusal(
+            f"mode is {len(raw_mode)} characters long (at most {MAX_MODE_LENGTH}): {raw_mode[:MAX_MODE_LENGTH]!r}..."
+        )
     mode = raw_mode.strip().lower() or "reproduce"
     if mode not in MODES:
         raise Refusal(f"unknown mode {raw_mode!r}: use 'reproduce' (or '') or 'learn'")
@@ -122,8 +125,9 @@ def validate_request(req: RequestFields, policy: Learner | None, defaults: Reque
         raise Refusal(f"amplitudes must be >= 0 m, got {', '.join(negative)}")
     absurd = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[:3], values[:3], strict=True) if v > ABSURD_AMPLITUDE_M]
     if absurd:
-        raise Refusal(f"amplitudes are absurd for this arm (> {ABSURD_AMPLITUDE_M:g} m; units are metres): "
-                      f"{', '.join(absurd)}")
+        raise Refusal(
+            f"amplitudes are absurd for this arm (> {ABSURD_AMPLITUDE_M:g} m; units are metres): {', '.join(absurd)}"
+        )
     absurd = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[3:], values[3:], strict=True) if abs(v) > MAX_PHASE_RAD]
     if absurd:
         raise Refusal(f"{', '.join(absurd)}: phases must satisfy |φ| <= 2π (radians, not degrees)")
@@ -135,8 +139,10 @@ def validate_request(req: RequestFields, policy: Learner | None, defaults: Reque
     target = np.array(values)
     target[3:] = wrap_angle(target[3:])
     if not bool(policy.knows(target, tolerance=defaults.known_tolerance)):
-        raise Refusal(f"target outside what the policy knows (its workspace box ± {defaults.known_tolerance:g} "
-                      f"of each range): {_describe_box(policy, target)}")
+        raise Refusal(
+            f"target outside what the policy knows (its workspace box ± {defaults.known_tolerance:g} "
+            f"of each range): {_describe_box(policy, target)}"
+        )
     notes: tuple[str, ...] = ()
     if mode == "reproduce":
         budget = 1
@@ -161,8 +167,9 @@ def _describe_box(policy: Learner, target: np.ndarray) -> str:
         if k < 3:
             parts.append(f"{name}={target[k]:.4g} m not in [{lo:.4g}, {hi:.4g}] m")
         else:
-            parts.append(f"{name}={math.degrees(target[k]):.1f}° not in "
-                         f"[{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]")
+            parts.append(
+                f"{name}={math.degrees(target[k]):.1f}° not in [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]"
+            )
     return "; ".join(parts) or "outside the box"
 
 
@@ -207,8 +214,15 @@ class TargetSession:
     policy's weights (e.g. saving it).
     """
 
-    def __init__(self, request: TargetRequest, policy: Learner, settings: LearnSettings,
-                 rng: np.random.Generator, request_id: int = 0, last_reward: float | None = None) -> None:
+    def __init__(
+        self,
+        request: TargetRequest,
+        policy: Learner,
+        settings: LearnSettings,
+        rng: np.random.Generator,
+        request_id: int = 0,
+        last_reward: float | None = None,
+    ) -> None:
         self.request, self.policy, self.settings, self.rng = request, policy, settings, rng
         self.request_id = request_id
         self._lock = threading.Lock()
@@ -220,8 +234,11 @@ class TargetSession:
         self._state = ACCEPTED
         self._reason = ""
         self._learn = request.mode == "learn"
-        self._episode = (start_episode(policy, request.target, settings, last_reward) if self._learn
-                         else policy.episode(request.target, settings, last_reward))
+        self._episode = (
+            start_episode(policy, request.target, settings, last_reward)
+            if self._learn
+            else policy.episode(request.target, settings, last_reward)
+        )
         # Iteration 1 of a learn session is the reproduce trial; σ follows the best reward after it.
         self._reproduce_first = self._learn and settings.reproduce_first
         self._pending: Proposal | None = None
@@ -260,8 +277,15 @@ class TargetSession:
         achieved = list(map(float, best.achieved)) if best else [math.nan] * 5
         params = list(map(float, best.action)) if best else [math.nan] * self.policy.actions.size
         err = best.error if best else math.nan
-        return Outcome(FINAL_STATES.get(state, False), self._message(state, reason), achieved, err,
-                       self.iterations, params, best.index if best else 0)
+        return Outcome(
+            FINAL_STATES.get(state, False),
+            self._message(state, reason),
+            achieved,
+            err,
+            self.iterations,
+            params,
+            best.index if best else 0,
+        )
 
     def best_action(self) -> np.ndarray | None:
         """The action (SI) of the best measured iteration, to leave the arm on at the end (None:
@@ -285,8 +309,9 @@ class TargetSession:
             "error": f"{last.error:.4f}" if last else "nan",
             "best_error": f"{self.best.error:.4f}" if self.best else "nan",
             "sigma": f"{sigma:.4g}",
-            "action": _fmt(pending.action if pending else (last.action if last else
-                                                            np.full(self.policy.actions.size, np.nan))),
+            "action": _fmt(
+                pending.action if pending else (last.action if last else np.full(self.policy.actions.size, np.nan))
+            ),
             "achieved": _fmt(last.achieved if last else np.full(5, np.nan)),
             "state": state,
         }
@@ -385,8 +410,10 @@ class TargetSession:
             return f"converged: error {err} < tolerance {req.tolerance:g} after {n} iteration(s)"
         if state == BUDGET_SPENT:
             best = f"{self.best.error:.4f}" if self.best else "n/a"
-            return (f"budget exhausted: {n} iteration(s), last error {err}, best {best} "
-                    f"(tolerance {req.tolerance:g} not reached)")
+            return (
+                f"budget exhausted: {n} iteration(s), last error {err}, best {best} "
+                f"(tolerance {req.tolerance:g} not reached)"
+            )
         if state == PREEMPTED:
             return f"pre-empted by {reason or 'a newer request'} after {n} iteration(s) (last error {err})"
         if state == FAILED:
@@ -394,9 +421,13 @@ class TargetSession:
         return f"{state}: {n} iteration(s) so far, last error {err}"
 
 
-def run_session(session: TargetSession, plant, update_lock: contextlib.AbstractContextManager | None = None,
-                before_measure: Callable[[TargetSession], None] | None = None,
-                after_record: Callable[[TargetSession, Iteration], None] | None = None) -> None:
+def run_session(
+    session: TargetSession,
+    plant,
+    update_lock: contextlib.AbstractContextManager | None = None,
+    before_measure: Callable[[TargetSession], None] | None = None,
+    after_record: Callable[[TargetSession, Iteration], None] | None = None,
+) -> None:
     """Drive ``session`` through ``plant`` (anything with ``measure_one(action) -> features``) to its end.
 
     ``update_lock`` serialises the learner's update with other users of its weights (saving).

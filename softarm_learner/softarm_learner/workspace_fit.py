@@ -23,8 +23,9 @@ DEFAULT_RIDGE = 1e-3
 INIT_CHOICES = ("none", "workspace")
 
 
-def fit_actor(policy: Policy, actions: np.ndarray, features: np.ndarray, ridge: float = DEFAULT_RIDGE,
-              critic: float | None = None) -> np.ndarray:
+def fit_actor(
+    policy: Policy, actions: np.ndarray, features: np.ndarray, ridge: float = DEFAULT_RIDGE, critic: float | None = None
+) -> np.ndarray:
     """Write the least-squares fit of the unit-box ``actions`` (N, n) on φ(``features``) (N, 5)
     into ``policy``'s actor weights; ``critic``: also set every critic weight to it (V(s) = it,
     since φ sums to 1). Pairs whose features lie outside the state box are used clipped, as the
@@ -32,8 +33,9 @@ def fit_actor(policy: Policy, actions: np.ndarray, features: np.ndarray, ridge: 
     actions = np.asarray(actions, dtype=float)
     features = np.asarray(features, dtype=float)
     if actions.ndim != 2 or actions.shape[1] != policy.actions.size or len(actions) != len(features):
-        raise ValueError(f"need (N, {policy.actions.size}) actions and (N, 5) features, got {actions.shape} "
-                         f"and {features.shape}")
+        raise ValueError(
+            f"need (N, {policy.actions.size}) actions and (N, 5) features, got {actions.shape} and {features.shape}"
+        )
     if not (np.isfinite(ridge) and ridge > 0.0):
         raise ValueError(f"ridge must be a finite number > 0, got {ridge!r}")
     ok = np.all(np.isfinite(features), axis=1) & np.all(np.isfinite(actions), axis=1)

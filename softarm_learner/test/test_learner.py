@@ -21,10 +21,15 @@ pytestmark = pytest.mark.unit
 
 RNG = np.random.default_rng(0)
 # A workspace-like cloud whose φZX covers the whole circle and whose φYX straddles ±π.
-CLOUD = np.column_stack([
-    RNG.uniform(0.01, 0.05, 500), RNG.uniform(0.01, 0.05, 500), RNG.uniform(0.0, 0.01, 500),
-    np.angle(np.exp(1j * RNG.uniform(np.pi - 0.6, np.pi + 0.6, 500))), RNG.uniform(-np.pi, np.pi, 500),
-])
+CLOUD = np.column_stack(
+    [
+        RNG.uniform(0.01, 0.05, 500),
+        RNG.uniform(0.01, 0.05, 500),
+        RNG.uniform(0.0, 0.01, 500),
+        np.angle(np.exp(1j * RNG.uniform(np.pi - 0.6, np.pi + 0.6, 500))),
+        RNG.uniform(-np.pi, np.pi, 500),
+    ]
+)
 SPACE = StateSpace.from_features(CLOUD)
 
 
@@ -62,11 +67,14 @@ def test_rbf_batch_matches_single():
     np.testing.assert_allclose(enc.encode(CLOUD[:4])[2], enc.encode(CLOUD[2]))
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"low": (0.01,) * 5, "high": (0.02, 0.02, 0.02, 1.0, 0.005)}, "non-empty"),
-    ({"low": (-0.01, 0.0, 0.0, 0.0, 0.0), "high": (0.02,) * 5}, ">= 0"),
-    ({"low": (np.nan, 0.0, 0.0, 0.0, 0.0), "high": (0.02,) * 5}, "finite"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"low": (0.01,) * 5, "high": (0.02, 0.02, 0.02, 1.0, 0.005)}, "non-empty"),
+        ({"low": (-0.01, 0.0, 0.0, 0.0, 0.0), "high": (0.02,) * 5}, ">= 0"),
+        ({"low": (np.nan, 0.0, 0.0, 0.0, 0.0), "high": (0.02,) * 5}, "finite"),
+    ],
+)
 def test_bad_action_ranges_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         ActionSpace(**kwargs)
@@ -183,8 +191,12 @@ def test_a_killed_writer_leaves_the_old_policy_intact(tmp_path):
         "    p.agent.actor_weights += 1.0\n"
         "    p.save(sys.argv[1])\n"
     )
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(src)] + [str(src.parent / d) for d in ("softarm_core", "softarm_estimator", "softarm_cpg")]))
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(
+            [str(src)] + [str(src.parent / d) for d in ("softarm_core", "softarm_estimator", "softarm_cpg")]
+        ),
+    )
     proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, env=env)
     try:
         assert proc.stdout.readline().strip() == b"ready"
@@ -249,6 +261,7 @@ def _set(*keys, value):
             node = node[k]
         node[keys[-1]] = value
         return header
+
     return edit
 
 
@@ -304,21 +317,32 @@ INVALID = {
     "actor of another shape": (lambda p: _rewrite(p, actor=np.zeros((243, 4))), "actor"),
     "critic of another shape": (lambda p: _rewrite(p, critic=np.zeros((243, 2))), "critic"),
     "string weights": (lambda p: _rewrite(p, critic=np.array(["1"] * 243)), "critic"),
-    "action low >= high": (lambda p: _rewrite(p, _set("action_space", "low", value=[0.03, 0.005, 0.005, 1.8, 3.9])),
-                           "action"),
-    "negative amplitude range": (lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, -0.04, 0.01])),
-                                 "amplitude_ranges"),
-    "zero amplitude range": (lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, 0.0, 0.01])),
-                             "amplitude_ranges"),
-    "NaN amplitude range": (lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, float("nan"), 0.01])),
-                            "amplitude_ranges"),
-    "two amplitude ranges": (lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, 0.04])),
-                             "amplitude_ranges"),
+    "action low >= high": (
+        lambda p: _rewrite(p, _set("action_space", "low", value=[0.03, 0.005, 0.005, 1.8, 3.9])),
+        "action",
+    ),
+    "negative amplitude range": (
+        lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, -0.04, 0.01])),
+        "amplitude_ranges",
+    ),
+    "zero amplitude range": (
+        lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, 0.0, 0.01])),
+        "amplitude_ranges",
+    ),
+    "NaN amplitude range": (
+        lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, float("nan"), 0.01])),
+        "amplitude_ranges",
+    ),
+    "two amplitude ranges": (lambda p: _rewrite(p, _set("amplitude_ranges", value=[0.03, 0.04])), "amplitude_ranges"),
     "state box of 4": (lambda p: _rewrite(p, _set("state_space", "low", value=[0.0] * 4)), "state"),
-    "state width 0": (lambda p: _rewrite(p, _set("state_space", "width", value=[0.01, 0.0, 0.01, 1.0, 6.283])),
-                      "state"),
-    "inf state low": (lambda p: _rewrite(p, _set("state_space", "low", value=[0.0, 0.0, float("inf"), 0.0, 0.0])),
-                      "state"),
+    "state width 0": (
+        lambda p: _rewrite(p, _set("state_space", "width", value=[0.01, 0.0, 0.01, 1.0, 6.283])),
+        "state",
+    ),
+    "inf state low": (
+        lambda p: _rewrite(p, _set("state_space", "low", value=[0.0, 0.0, float("inf"), 0.0, 0.0])),
+        "state",
+    ),
 }
 
 
@@ -368,6 +392,7 @@ def test_orphaned_temporaries_are_found_and_removed(tmp_path):
 
 
 # --- the training loop's hot path, pinned to the general (batched) code --------------------
+
 
 def test_single_state_unit_box_and_encoding_equal_the_batched_ones():
     from softarm_learner.rbf import _outer_chain

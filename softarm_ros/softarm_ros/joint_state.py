@@ -8,8 +8,7 @@ import numpy as np
 from sensor_msgs.msg import JointState
 
 
-def ordered(msg: JointState, names: Sequence[str], *,
-            velocities: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+def ordered(msg: JointState, names: Sequence[str], *, velocities: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Positions (and velocities, when the message has one per position) in ``names`` order.
 
     A message with names may list extra joints and any order; every joint of ``names`` must be

@@ -89,9 +89,14 @@ def _wait_for_callbacks(executor: Executor, timeout: float) -> bool:
     return bool(wait(timeout)) if callable(wait) else True
 
 
-def run_node(factory: Callable[[], Node], name: str, args: list[str] | None = None, *,
-             executor: Callable[[], Executor] | None = None,
-             cleanup: Callable[[Node], None] | None = None) -> int:
+def run_node(
+    factory: Callable[[], Node],
+    name: str,
+    args: list[str] | None = None,
+    *,
+    executor: Callable[[], Executor] | None = None,
+    cleanup: Callable[[Node], None] | None = None,
+) -> int:
     """demo_nodes_py-style main: init, spin until SIGINT/SIGTERM or shutdown, clean up once.
 
     A ValueError while constructing the node (ParameterError and the like) is a refused
@@ -143,8 +148,7 @@ def run_node(factory: Callable[[], Node], name: str, args: list[str] | None = No
     return code
 
 
-def _finish(node: Node, ex: Executor | None, cleanup: Callable[[Node], None] | None,
-            logger: RcutilsLogger) -> int:
+def _finish(node: Node, ex: Executor | None, cleanup: Callable[[Node], None] | None, logger: RcutilsLogger) -> int:
     """Cleanup (once), wait for callbacks in executor threads, destroy the node; exit code."""
     code = 0
     if cleanup is not None:

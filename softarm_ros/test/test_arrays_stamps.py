@@ -54,14 +54,18 @@ def test_named_array_keeps_the_labelled_form_and_names_each_component() -> None:
 
 def test_array_labels_reads_per_component_dims_alone() -> None:
     msg = Float64MultiArray(data=[1.0, 2.0])
-    msg.layout.dim = [MultiArrayDimension(label="x", size=1, stride=1), MultiArrayDimension(label="stamp", size=1,
-                                                                                            stride=1)]
+    msg.layout.dim = [
+        MultiArrayDimension(label="x", size=1, stride=1),
+        MultiArrayDimension(label="stamp", size=1, stride=1),
+    ]
     assert array_labels(msg) == ["x", "stamp"]
     one = Float64MultiArray(data=[5.0])
     one.layout.dim = [MultiArrayDimension(label="stamp", size=1, stride=1)]
     assert array_labels(one) == ["stamp"]
     # A genuinely multi-dimensional array is not a list of names: only its first label.
     grid = Float64MultiArray(data=[0.0] * 6)
-    grid.layout.dim = [MultiArrayDimension(label="rows", size=2, stride=6),
-                       MultiArrayDimension(label="cols", size=3, stride=3)]
+    grid.layout.dim = [
+        MultiArrayDimension(label="rows", size=2, stride=6),
+        MultiArrayDimension(label="cols", size=3, stride=3),
+    ]
     assert array_labels(grid) == ["rows"]

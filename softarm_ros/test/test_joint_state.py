@@ -41,8 +41,10 @@ def test_without_names_needs_exactly_n_positions() -> None:
 @pytest.mark.parametrize(
     ("msg", "pattern"),
     [
-        (js([1, 2], name=["tendon_1", "tendon_2"]),
-         r"lack \['tendon_3'\] \(need \['tendon_1', 'tendon_2', 'tendon_3'\]"),
+        (
+            js([1, 2], name=["tendon_1", "tendon_2"]),
+            r"lack \['tendon_3'\] \(need \['tendon_1', 'tendon_2', 'tendon_3'\]",
+        ),
         (js([1, 2], name=NAMES), r"3 names .* but 2 positions"),
         (js([1, math.nan, 3], name=NAMES), r"non-finite positions"),
         (js([1, 2, 3], [0, math.inf, 0], NAMES), r"non-finite velocities"),

@@ -52,8 +52,9 @@ class SignalsItself(Node):
 
 
 @pytest.mark.parametrize("first", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_and_cleanup_runs_once_shielded(first: signal.Signals,
-                                                       capfd: pytest.CaptureFixture[str]) -> None:
+def test_a_signal_stops_and_cleanup_runs_once_shielded(
+    first: signal.Signals, capfd: pytest.CaptureFixture[str]
+) -> None:
     SignalsItself.events, SignalsItself.first, SignalsItself.raise_after_signal = [], first, None
     assert run_node(SignalsItself, "signals_itself", [], cleanup=SignalsItself.close) == 0
     assert SignalsItself.events == ["cleanup start", "cleanup end"]

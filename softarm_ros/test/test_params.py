@@ -124,8 +124,9 @@ def test_watch_applies_valid_changes(make_node) -> None:
     assert spy.calls == [{"speed": 1.0}]
     # validate saw the proposal merged with the current values
     assert spy.seen[-1] == {"speed": 1.0, "count": 3, "limits": [0.0, 0.04]}
-    assert node.set_parameters_atomically([Parameter("count", value=2), Parameter("limits", value=[0.01, 0.02])]
-                                          ).successful
+    assert node.set_parameters_atomically(
+        [Parameter("count", value=2), Parameter("limits", value=[0.01, 0.02])]
+    ).successful
     assert spy.calls[-1] == {"count": 2, "limits": [0.01, 0.02]}
 
 

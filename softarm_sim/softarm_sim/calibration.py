@@ -70,8 +70,9 @@ class ArmCalibration:
         gains = _floats("tendon_gains", self.gains)
         offsets = _floats("tendon_offsets", self.offsets)
         if not gains or len(gains) != len(offsets):
-            raise ValueError(f"tendon_gains and tendon_offsets need one value per tendon each, got "
-                             f"{len(gains)} and {len(offsets)}")
+            raise ValueError(
+                f"tendon_gains and tendon_offsets need one value per tendon each, got {len(gains)} and {len(offsets)}"
+            )
         lo, hi = GAIN_RANGE
         if not all(lo <= g <= hi for g in gains):
             raise ValueError(f"tendon_gains must lie in [{lo:g}, {hi:g}], got {list(gains)}")
@@ -83,8 +84,12 @@ class ArmCalibration:
         rpy = _floats("tracker_rpy_deg", self.tracker_rpy_deg, 3)
         if not all(abs(v) <= 360.0 for v in rpy):
             raise ValueError(f"tracker_rpy_deg must lie in ±360 deg (degrees, not radians?), got {list(rpy)}")
-        for name, value in (("gains", gains), ("offsets", offsets), ("tracker_translation", t),
-                            ("tracker_rpy_deg", rpy)):
+        for name, value in (
+            ("gains", gains),
+            ("offsets", offsets),
+            ("tracker_translation", t),
+            ("tracker_rpy_deg", rpy),
+        ):
             object.__setattr__(self, name, value)
 
     @classmethod
@@ -121,8 +126,10 @@ class ArmCalibration:
 
     def check_layout(self, layout: ArmLayout) -> None:
         if self.n_tendons != layout.n_tendons:
-            raise ValueError(f"tendon_gains/tendon_offsets need {layout.n_tendons} values each for "
-                             f"{layout.describe()}, got {self.n_tendons}")
+            raise ValueError(
+                f"tendon_gains/tendon_offsets need {layout.n_tendons} values each for "
+                f"{layout.describe()}, got {self.n_tendons}"
+            )
 
     def apply(self, x_motor: np.ndarray) -> np.ndarray:
         """Tendon shortenings the arm sees, (..., n): gain·x + offset."""
@@ -179,6 +186,7 @@ class SimModel:
         default 1.0/0.0), ``tracker_translation`` (3, m), ``tracker_rpy_deg`` (3), ``actuator_lag_s``.
         Raises ValueError naming the parameter and the layout.
         """
+
         def get(name: str) -> Any:
             v = values.get(name)
             return None if v is None or (isinstance(v, (list, tuple)) and len(v) == 0 and name in LISTS) else v
@@ -200,8 +208,9 @@ class SimModel:
                 value = getattr(nominal, name) if scalar is None else _param_float(name, scalar)
                 per_module[name] = (value,) * int(modules)
         try:
-            geometries = tuple(ModuleGeometry(*(per_module[g][m] for g in GEOMETRY_PARAMS))
-                               for m in range(int(modules)))
+            geometries = tuple(
+                ModuleGeometry(*(per_module[g][m] for g in GEOMETRY_PARAMS)) for m in range(int(modules))
+            )
         except ValueError as exc:
             raise ValueError(f"module geometry: {exc}") from exc
         layout = ArmLayout(geometries)
@@ -228,8 +237,12 @@ class SimModel:
         out: dict[str, Any] = {"modules": self.layout.n_modules}
         for name in GEOMETRY_PARAMS:
             out[MODULE_PARAMS[name]] = [float(getattr(g, name)) for g in self.layout.modules]
-        out.update(tendon_gains=list(c.gains), tendon_offsets=list(c.offsets),
-                   tracker_translation=list(c.tracker_translation), tracker_rpy_deg=list(c.tracker_rpy_deg))
+        out.update(
+            tendon_gains=list(c.gains),
+            tendon_offsets=list(c.offsets),
+            tracker_translation=list(c.tracker_translation),
+            tracker_rpy_deg=list(c.tracker_rpy_deg),
+        )
         if self.actuator_lag_s is not None:
             out["actuator_lag_s"] = float(self.actuator_lag_s)
         return out
@@ -292,6 +305,7 @@ def load_sim_model(path: str | Path) -> SimModel:
 
 
 # ------------------------------------------------------------------ exact steady state
+
 
 class CalibratedExactPlant(ExactPlant):
     """The closed-form steady state of a calibrated arm: the steady lagged CPG tendons

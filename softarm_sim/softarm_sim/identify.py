@@ -58,6 +58,7 @@ class IdentifyError(ValueError):
 
 # ------------------------------------------------------------------ excitation
 
+
 @dataclass(frozen=True)
 class ExcitationDesign:
     duration_s: float = 40.0
@@ -70,29 +71,35 @@ class ExcitationDesign:
 
     def __post_init__(self) -> None:
         if not (MIN_EXCITATION_S <= self.duration_s <= MAX_EXCITATION_S):
-            raise ValueError(f"excitation duration must lie in [{MIN_EXCITATION_S:g}, {MAX_EXCITATION_S:g}] s, "
-                             f"got {self.duration_s!r}")
+            raise ValueError(
+                f"excitation duration must lie in [{MIN_EXCITATION_S:g}, {MAX_EXCITATION_S:g}] s, "
+                f"got {self.duration_s!r}"
+            )
         if not (10.0 <= self.rate_hz <= 1000.0):
             raise ValueError(f"command rate must lie in [10, 1000] Hz, got {self.rate_hz!r}")
         if not (0.0 < self.f_min_hz < self.f_max_hz <= self.rate_hz / 10.0):
             raise ValueError(f"need 0 < f_min < f_max <= rate/10, got {self.f_min_hz!r}, {self.f_max_hz!r}")
         if not (0.0 <= self.low_m < self.high_m <= 0.06):
-            raise ValueError(f"need 0 <= low < high <= 0.06 m (sim_node's max_tendon), got {self.low_m!r}, "
-                             f"{self.high_m!r}")
+            raise ValueError(
+                f"need 0 <= low < high <= 0.06 m (sim_node's max_tendon), got {self.low_m!r}, {self.high_m!r}"
+            )
         if not (0.0 <= self.fade_s < self.duration_s / 2):
             raise ValueError(f"fade_s must lie in [0, duration/2), got {self.fade_s!r}")
 
 
-def excitation(n_tendons: int, design: ExcitationDesign = ExcitationDesign()) -> tuple[np.ndarray, np.ndarray,
-                                                                                        np.ndarray]:
+def excitation(
+    n_tendons: int, design: ExcitationDesign = ExcitationDesign()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Times (K,), tendon positions (K, n) and velocities (K, n) of the multisine excitation."""
     d = design
     t = np.arange(round(d.duration_s * d.rate_hz) + 1) / d.rate_hz
     f0 = 1.0 / d.duration_s
     lines = np.arange(math.ceil(d.f_min_hz / f0), math.floor(d.f_max_hz / f0) + 1)
     if len(lines) < 2 * n_tendons:
-        raise ValueError(f"the band [{d.f_min_hz:g}, {d.f_max_hz:g}] Hz holds {len(lines)} lines of "
-                         f"{f0:g} Hz: too few for {n_tendons} tendons (lengthen the excitation)")
+        raise ValueError(
+            f"the band [{d.f_min_hz:g}, {d.f_max_hz:g}] Hz holds {len(lines)} lines of "
+            f"{f0:g} Hz: too few for {n_tendons} tendons (lengthen the excitation)"
+        )
     x = np.empty((len(t), n_tendons))
     v = np.empty_like(x)
     for j in range(n_tendons):
@@ -115,6 +122,7 @@ def excitation(n_tendons: int, design: ExcitationDesign = ExcitationDesign()) ->
 
 
 # ------------------------------------------------------------------ recordings
+
 
 @dataclass
 class Recording:
@@ -166,8 +174,10 @@ def read_bag(path: str | Path, namespace: str = "/softarm") -> Recording:
     try:
         topics = sorted({c.topic for c in reader.connections})
         by_topic = {c.topic: c for c in reader.connections}
-        for topic, kind in ((pose_topic, "geometry_msgs/msg/PoseStamped"),
-                            (command_topic, "sensor_msgs/msg/JointState")):
+        for topic, kind in (
+            (pose_topic, "geometry_msgs/msg/PoseStamped"),
+            (command_topic, "sensor_msgs/msg/JointState"),
+        ):
             if topic not in by_topic:
                 raise IdentifyError(f"{path} has no {topic} messages (topics: {', '.join(topics) or 'none'})")
             if by_topic[topic].msgtype != kind:
@@ -181,8 +191,14 @@ def read_bag(path: str | Path, namespace: str = "/softarm") -> Recording:
                 p, q = msg.pose.position, msg.pose.orientation
                 poses.append((_stamp(msg.header.stamp), (p.x, p.y, p.z, q.x, q.y, q.z, q.w)))
             else:
-                commands.append((_stamp(msg.header.stamp), list(msg.name), np.asarray(msg.position, dtype=float),
-                                 np.asarray(msg.velocity, dtype=float)))
+                commands.append(
+                    (
+                        _stamp(msg.header.stamp),
+                        list(msg.name),
+                        np.asarray(msg.position, dtype=float),
+                        np.asarray(msg.velocity, dtype=float),
+                    )
+                )
     finally:
         reader.close()
     if not poses:
@@ -192,8 +208,11 @@ def read_bag(path: str | Path, namespace: str = "/softarm") -> Recording:
     return recording_from_messages(commands, poses, f"{path}")
 
 
-def recording_from_messages(commands: Sequence[tuple[float, list[str], np.ndarray, np.ndarray]],
-                            poses: Sequence[tuple[float, Sequence[float]]], source: str) -> Recording:
+def recording_from_messages(
+    commands: Sequence[tuple[float, list[str], np.ndarray, np.ndarray]],
+    poses: Sequence[tuple[float, Sequence[float]]],
+    source: str,
+) -> Recording:
     """Commands ordered by joint name (tendon_1..tendon_3N) and both streams by stamp; commands are
     (stamp, names, positions, velocities), poses (stamp, (x, y, z[, qx, qy, qz, qw])), as read
     from a bag or received live."""
@@ -217,8 +236,7 @@ def recording_from_messages(commands: Sequence[tuple[float, list[str], np.ndarra
     quats = pose[:, 3:7] if pose.shape[1] == 7 else None
     if quats is not None and not np.all(np.abs(np.linalg.norm(quats, axis=1) - 1.0) < 1e-3):
         quats = None  # a tracker without orientation (zeros) or garbage: positions only
-    return Recording(np.array(t), np.array(x), np.array([s for s, _ in poses]), pose[:, :3], velocities, source,
-                     quats)
+    return Recording(np.array(t), np.array(x), np.array([s for s, _ in poses]), pose[:, :3], velocities, source, quats)
 
 
 def _natural(name: str) -> tuple[str, int]:
@@ -227,6 +245,7 @@ def _natural(name: str) -> tuple[str, int]:
 
 
 # ------------------------------------------------------------------ the model
+
 
 @dataclass(frozen=True)
 class Parameters:
@@ -249,15 +268,18 @@ class Parameters:
         return Rotation.from_rotvec(self.rotvec).as_matrix()
 
     def layout(self, bias: Sequence[float]) -> ArmLayout:
-        return ArmLayout(tuple(ModuleGeometry(float(s + b), float(d), float(b))
-                               for s, d, b in zip(self.rest_arc, self.radius, bias)))
+        return ArmLayout(
+            tuple(ModuleGeometry(float(s + b), float(d), float(b)) for s, d, b in zip(self.rest_arc, self.radius, bias))
+        )
 
 
 def _pack(p: Parameters, orient: bool) -> np.ndarray:
     n_mod = len(p.rest_arc)
     free_offsets = p.offsets.reshape(n_mod, 3)[:, 1:].ravel()  # tendon 1's offset is minus the others'
-    return np.concatenate([p.rest_arc, p.radius, p.gains, free_offsets, [p.lag_s, p.delay_s], p.rotvec,
-                           p.translation] + ([p.mount_rotvec] if orient else []))
+    return np.concatenate(
+        [p.rest_arc, p.radius, p.gains, free_offsets, [p.lag_s, p.delay_s], p.rotvec, p.translation]
+        + ([p.mount_rotvec] if orient else [])
+    )
 
 
 def _unpack(v: np.ndarray, n_mod: int) -> Parameters:
@@ -266,7 +288,7 @@ def _unpack(v: np.ndarray, n_mod: int) -> Parameters:
 
     def take(k: int) -> np.ndarray:
         nonlocal i
-        out = v[i:i + k]
+        out = v[i : i + k]
         i += k
         return out
 
@@ -280,17 +302,23 @@ def _unpack(v: np.ndarray, n_mod: int) -> Parameters:
 
 def _bounds(n_mod: int, orient: bool) -> tuple[np.ndarray, np.ndarray]:
     n = 3 * n_mod
-    lo = np.concatenate([[0.02] * n_mod, [0.002] * n_mod, [0.1] * n, [-0.05] * 2 * n_mod, [0.0, 0.0],
-                         [-4 * np.pi] * 3, [-10.0] * 3] + ([[-4 * np.pi] * 3] if orient else []))
-    hi = np.concatenate([[5.0] * n_mod, [1.0] * n_mod, [10.0] * n, [0.05] * 2 * n_mod, [2.0, 2.0],
-                         [4 * np.pi] * 3, [10.0] * 3] + ([[4 * np.pi] * 3] if orient else []))
+    lo = np.concatenate(
+        [[0.02] * n_mod, [0.002] * n_mod, [0.1] * n, [-0.05] * 2 * n_mod, [0.0, 0.0], [-4 * np.pi] * 3, [-10.0] * 3]
+        + ([[-4 * np.pi] * 3] if orient else [])
+    )
+    hi = np.concatenate(
+        [[5.0] * n_mod, [1.0] * n_mod, [10.0] * n, [0.05] * 2 * n_mod, [2.0, 2.0], [4 * np.pi] * 3, [10.0] * 3]
+        + ([[4 * np.pi] * 3] if orient else [])
+    )
     return lo, hi
 
 
 def _scales(n_mod: int, orient: bool) -> np.ndarray:
     n = 3 * n_mod
-    return np.concatenate([[0.01] * n_mod, [0.005] * n_mod, [0.05] * n, [0.001] * 2 * n_mod, [0.01, 0.01],
-                           [0.01] * 3, [0.005] * 3] + ([[0.01] * 3] if orient else []))
+    return np.concatenate(
+        [[0.01] * n_mod, [0.005] * n_mod, [0.05] * n, [0.001] * 2 * n_mod, [0.01, 0.01], [0.01] * 3, [0.005] * 3]
+        + ([[0.01] * 3] if orient else [])
+    )
 
 
 class _Model:
@@ -306,8 +334,9 @@ class _Model:
             spline = CubicHermiteSpline(ct, rec.command_x, rec.command_v, axis=0)
             self.command = lambda t: spline(np.clip(t, *self.cmd_range))
         else:
-            self.command = lambda t: np.stack([np.interp(t, ct, rec.command_x[:, j])
-                                               for j in range(rec.n_tendons)], axis=1)
+            self.command = lambda t: np.stack(
+                [np.interp(t, ct, rec.command_x[:, j]) for j in range(rec.n_tendons)], axis=1
+            )
         self.pose_t = rec.pose_t - self.t0
         self.grid = np.arange(min(ct[0], self.pose_t.min()) - GRID_S, self.pose_t.max() + 2 * GRID_S, GRID_S)
         k = np.clip(np.searchsorted(self.grid, self.pose_t, side="right") - 1, 0, len(self.grid) - 2)
@@ -361,6 +390,7 @@ def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float
 
 # ------------------------------------------------------------------ the fit
 
+
 @dataclass
 class Identification:
     model: SimModel  # the overlay's arm (L0 for the assumed bias)
@@ -397,30 +427,41 @@ def check_recording(rec: Recording) -> Recording:
     cv = None if cv is None or not np.all(np.isfinite(cv[keep])) else cv[keep]
     spread = float(np.max(np.ptp(cx, axis=0)))
     if spread < MIN_COMMAND_SPREAD_M:
-        raise IdentifyError(f"{rec.source}: the tendon commands span {spread * 1e3:.2f} mm: nothing was excited "
-                            "(publish the excitation: softarm-identify live, with cpg_node stopped)")
+        raise IdentifyError(
+            f"{rec.source}: the tendon commands span {spread * 1e3:.2f} mm: nothing was excited "
+            "(publish the excitation: softarm-identify live, with cpg_node stopped)"
+        )
     ok = np.all(np.isfinite(rec.pose_p), axis=1) & (rec.pose_t >= ct[0]) & (rec.pose_t <= ct[-1] + 1.0)
     pt, pp = rec.pose_t[ok], rec.pose_p[ok]
     pq = None if rec.pose_q is None else rec.pose_q[ok]
     if len(pt) < 50:
-        raise IdentifyError(f"{rec.source}: {len(pt)} tracker poses during the {ct[-1] - ct[0]:.1f} s of "
-                            "commands: too few (are both on the same clock?)")
+        raise IdentifyError(
+            f"{rec.source}: {len(pt)} tracker poses during the {ct[-1] - ct[0]:.1f} s of "
+            "commands: too few (are both on the same clock?)"
+        )
     duration = float(min(ct[-1], pt[-1]) - ct[0])
     if duration < MIN_EXCITATION_S:
-        raise IdentifyError(f"{rec.source}: {duration:.1f} s of excitation with poses: need at least "
-                            f"{MIN_EXCITATION_S:g} s")
+        raise IdentifyError(
+            f"{rec.source}: {duration:.1f} s of excitation with poses: need at least {MIN_EXCITATION_S:g} s"
+        )
     pose_rms = float(np.sqrt(np.mean(np.sum((pp - pp.mean(0)) ** 2, axis=1))))
     if pose_rms < MIN_POSE_RMS_M:
-        raise IdentifyError(f"{rec.source}: the arm does not move: the tracker poses vary by "
-                            f"{pose_rms * 1e3:.2f} mm RMS "
-                            f"while the commands span {spread * 1e3:.1f} mm (arm powered? motors enabled? tracker "
-                            "sensor on the tip?)")
+        raise IdentifyError(
+            f"{rec.source}: the arm does not move: the tracker poses vary by "
+            f"{pose_rms * 1e3:.2f} mm RMS "
+            f"while the commands span {spread * 1e3:.1f} mm (arm powered? motors enabled? tracker "
+            "sensor on the tip?)"
+        )
     return Recording(ct, cx, pt, pp, cv, rec.source, pq)
 
 
-def identify(rec: Recording, bias: float | Sequence[float] = ModuleGeometry().bias,
-             initial: ArmLayout | None = None, position_noise_m: float = 3e-4,
-             orientation_noise_deg: float | None = 0.2) -> Identification:
+def identify(
+    rec: Recording,
+    bias: float | Sequence[float] = ModuleGeometry().bias,
+    initial: ArmLayout | None = None,
+    position_noise_m: float = 3e-4,
+    orientation_noise_deg: float | None = 0.2,
+) -> Identification:
     """Fit the model to a recording; IdentifyError on bad input or a fit that does not explain it.
 
     Residuals are weighted by the tracker's noise: positions by ``position_noise_m``, orientations
@@ -455,8 +496,9 @@ def identify(rec: Recording, bias: float | Sequence[float] = ModuleGeometry().bi
             best = (rms, float(delay), r, t)
     _, delay0, r0, t0 = best
     lag0 = 0.02
-    init = Parameters(rest0, radius0, np.ones(n), np.zeros(n), lag0, max(0.0, delay0 - lag0),
-                      Rotation.from_matrix(r0).as_rotvec(), t0)
+    init = Parameters(
+        rest0, radius0, np.ones(n), np.zeros(n), lag0, max(0.0, delay0 - lag0), Rotation.from_matrix(r0).as_rotvec(), t0
+    )
     orient = rec.pose_q is not None and orientation_noise_deg is not None
     if not (math.isfinite(position_noise_m) and position_noise_m > 0):
         raise IdentifyError(f"position noise must be > 0 m, got {position_noise_m!r}")
@@ -477,32 +519,47 @@ def identify(rec: Recording, bias: float | Sequence[float] = ModuleGeometry().bi
         ang = rotation_error(q, rec.pose_q) / math.radians(orientation_noise_deg)
         return np.concatenate([((pos - rec.pose_p) / position_noise_m).ravel(), ang.ravel()])
 
-    fit = least_squares(residual, x0, bounds=(lo, hi), x_scale=_scales(n_mod, orient), method="trf",
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200 * len(x0))
+    fit = least_squares(
+        residual,
+        x0,
+        bounds=(lo, hi),
+        x_scale=_scales(n_mod, orient),
+        method="trf",
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+        max_nfev=200 * len(x0),
+    )
     params = _unpack(fit.x, n_mod)
-    rms = float(np.sqrt(np.mean(np.sum((fit.fun[:3 * m].reshape(-1, 3) * position_noise_m) ** 2, axis=1))))
+    rms = float(np.sqrt(np.mean(np.sum((fit.fun[: 3 * m].reshape(-1, 3) * position_noise_m) ** 2, axis=1))))
     spread = float(np.sqrt(np.mean(np.sum((rec.pose_p - rec.pose_p.mean(0)) ** 2, axis=1))))
     if not fit.success and fit.status <= 0:
         raise IdentifyError(f"{rec.source}: the fit did not converge ({fit.message})")
     if rms > MAX_RMS_FRACTION * spread:
-        raise IdentifyError(f"{rec.source}: the PCC model does not explain the poses: {rms * 1e3:.2f} mm RMS left "
-                            f"of {spread * 1e3:.2f} mm RMS motion (wrong topics, tendon order, or not this arm)")
+        raise IdentifyError(
+            f"{rec.source}: the PCC model does not explain the poses: {rms * 1e3:.2f} mm RMS left "
+            f"of {spread * 1e3:.2f} mm RMS motion (wrong topics, tendon order, or not this arm)"
+        )
     stuck = np.isclose(fit.x, lo, rtol=0, atol=1e-6 * (hi - lo)) | np.isclose(fit.x, hi, rtol=0, atol=1e-6 * (hi - lo))
     stuck[7 * n_mod] = False  # a lag of 0 is a plausible answer
     if stuck.any():
-        raise IdentifyError(f"{rec.source}: the fit ran into the bounds of parameters {np.flatnonzero(stuck).tolist()}"
-                            " (out of range): not identifiable from this recording")
+        raise IdentifyError(
+            f"{rec.source}: the fit ran into the bounds of parameters {np.flatnonzero(stuck).tolist()}"
+            " (out of range): not identifiable from this recording"
+        )
     stderr = _stderr(fit, n_mod)
     layout = params.layout(biases)
     try:
-        calibration = ArmCalibration(tuple(params.gains), tuple(params.offsets), tuple(params.translation),
-                                     matrix_rpy(params.rotation()))
+        calibration = ArmCalibration(
+            tuple(params.gains), tuple(params.offsets), tuple(params.translation), matrix_rpy(params.rotation())
+        )
         sim_model = SimModel(layout, calibration, params.lag_s)
     except ValueError as exc:
         raise IdentifyError(f"{rec.source}: identified values out of range: {exc}") from exc
     duration = float(min(rec.command_t[-1], rec.pose_t[-1]) - rec.command_t[0])
-    return Identification(sim_model, params, stderr, rms, spread, duration, len(rec.pose_t), rec.source, biases,
-                          int(fit.nfev))
+    return Identification(
+        sim_model, params, stderr, rms, spread, duration, len(rec.pose_t), rec.source, biases, int(fit.nfev)
+    )
 
 
 def _stderr(fit: Any, n_mod: int) -> Parameters:
@@ -517,13 +574,14 @@ def _stderr(fit: Any, n_mod: int) -> Parameters:
     offsets = p.offsets.reshape(n_mod, 3).copy()
     first = 5 * n_mod  # the free offsets follow rest arcs, radii and gains
     for k in range(n_mod):
-        block = cov[first + 2 * k:first + 2 * k + 2, first + 2 * k:first + 2 * k + 2]
+        block = cov[first + 2 * k : first + 2 * k + 2, first + 2 * k : first + 2 * k + 2]
         offsets[k, 0] = math.sqrt(max(0.0, float(block.sum())))
-        offsets[k, 1:] = se[first + 2 * k:first + 2 * k + 2]
+        offsets[k, 1:] = se[first + 2 * k : first + 2 * k + 2]
     return replace(p, offsets=offsets.ravel())
 
 
 # ------------------------------------------------------------------ output
+
 
 def _num(v: float) -> str:
     """A YAML double that ROS reads as a double (a decimal point, never an exponent)."""
@@ -576,8 +634,11 @@ def table(result: Identification, truth: SimModel | None = None, true_delay_s: f
     for name, value, se, true, unit in rows:
         line = f"{name:<22}{value:>14.6g}{se:>11.2g}"
         if truth is not None and true is not None:
-            err = (f"{100 * (value - true) / abs(true):+.2f} %" if abs(true) > 1e-12 and unit != "abs"
-                   else f"{value - true:+.2g}")
+            err = (
+                f"{100 * (value - true) / abs(true):+.2f} %"
+                if abs(true) > 1e-12 and unit != "abs"
+                else f"{value - true:+.2g}"
+            )
             line += f"{true:>14.6g}{err:>12}"
         out.append(line)
     out.append(f"excitation {result.duration_s:.1f} s, {result.poses} poses, RMS residual {result.rms_m * 1e3:.3f} mm")
@@ -591,8 +652,9 @@ def gauge(model: SimModel) -> tuple[np.ndarray, np.ndarray]:
     return arcs, (o - o.mean(1, keepdims=True)).ravel()
 
 
-def parameter_rows(result: Identification, truth: SimModel | None = None,
-                   true_delay_s: float | None = None) -> list[tuple[str, float, float, float | None, str]]:
+def parameter_rows(
+    result: Identification, truth: SimModel | None = None, true_delay_s: float | None = None
+) -> list[tuple[str, float, float, float | None, str]]:
     """(name, identified, s.e., true or None, unit) for every parameter."""
     p, se = result.parameters, result.stderr
     arcs_t = offs_t = None
@@ -602,14 +664,23 @@ def parameter_rows(result: Identification, truth: SimModel | None = None,
     for m in range(len(p.rest_arc)):
         tag = f"[{m + 1}]" if len(p.rest_arc) > 1 else ""
         rows.append((f"L0-b-ō{tag} m", p.rest_arc[m], se.rest_arc[m], None if truth is None else arcs_t[m], "m"))
-        rows.append((f"d{tag} m", p.radius[m], se.radius[m],
-                     None if truth is None else truth.layout.modules[m].actuator_radius, "m"))
+        rows.append(
+            (
+                f"d{tag} m",
+                p.radius[m],
+                se.radius[m],
+                None if truth is None else truth.layout.modules[m].actuator_radius,
+                "m",
+            )
+        )
     for j in range(len(p.gains)):
-        rows.append((f"gain tendon_{j + 1}", p.gains[j], se.gains[j],
-                     None if truth is None else truth.calibration.gains[j], ""))
+        rows.append(
+            (f"gain tendon_{j + 1}", p.gains[j], se.gains[j], None if truth is None else truth.calibration.gains[j], "")
+        )
     for j in range(len(p.offsets)):
-        rows.append((f"offset tendon_{j + 1} m", p.offsets[j], se.offsets[j], None if truth is None else offs_t[j],
-                     "abs"))
+        rows.append(
+            (f"offset tendon_{j + 1} m", p.offsets[j], se.offsets[j], None if truth is None else offs_t[j], "abs")
+        )
     true_lag = None if truth is None else (truth.actuator_lag_s or 0.0)
     rows.append(("lag s", p.lag_s, se.lag_s, true_lag, "m"))
     rows.append(("dead time s", p.delay_s, se.delay_s, true_delay_s, "m"))

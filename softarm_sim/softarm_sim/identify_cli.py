@@ -34,38 +34,50 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("bag", help="identify from a recorded rosbag2 directory (cpg/command and tracker/pose)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                       description="Read the commanded tendons (cpg/command, header stamps) and the tracker poses "
-                       "(tracker/pose) of a bag recorded while the excitation ran (cpg_node stopped), fit, print "
-                       "the table and write --out atomically. Bad input or a failed fit: a message, exit 1, "
-                       "nothing written.")
+    b = sub.add_parser(
+        "bag",
+        help="identify from a recorded rosbag2 directory (cpg/command and tracker/pose)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Read the commanded tendons (cpg/command, header stamps) and the tracker poses "
+        "(tracker/pose) of a bag recorded while the excitation ran (cpg_node stopped), fit, print "
+        "the table and write --out atomically. Bad input or a failed fit: a message, exit 1, "
+        "nothing written.",
+    )
     b.add_argument("bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap or .db3)")
     b.add_argument("--namespace", default="/softarm", help="namespace of the graph's topics in the bag")
     _add_fit_options(b)
-    live = sub.add_parser("live", help="play the excitation through the running graph (cpg_node stopped) and "
-                          "identify from what the tracker saw",
-                          formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                          description="An rclpy node that checks the graph (tracker/pose published, cpg/command "
-                          "consumed by motor_node or sim_node, no other cpg/command publisher), holds the start "
-                          "position 1 s, publishes the excitation on cpg/command like cpg_node (node clock, "
-                          "use_sim_time with --use-sim-time or --ros-args -p use_sim_time:=true), records "
-                          "tracker/pose, returns the tendons to the start position (0: the straight arm), then "
-                          "fits, prints the table and writes --out atomically. Bad input or a failed fit: a "
-                          "message, exit 1, nothing written; Ctrl-C: the excitation stops, exit 130, nothing "
-                          "written. ROS arguments follow --ros-args.")
+    live = sub.add_parser(
+        "live",
+        help="play the excitation through the running graph (cpg_node stopped) and identify from what the tracker saw",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="An rclpy node that checks the graph (tracker/pose published, cpg/command "
+        "consumed by motor_node or sim_node, no other cpg/command publisher), holds the start "
+        "position 1 s, publishes the excitation on cpg/command like cpg_node (node clock, "
+        "use_sim_time with --use-sim-time or --ros-args -p use_sim_time:=true), records "
+        "tracker/pose, returns the tendons to the start position (0: the straight arm), then "
+        "fits, prints the table and writes --out atomically. Bad input or a failed fit: a "
+        "message, exit 1, nothing written; Ctrl-C: the excitation stops, exit 130, nothing "
+        "written. ROS arguments follow --ros-args.",
+    )
     live.add_argument("--namespace", default="/softarm", help="namespace of the graph's topics")
     live.add_argument("--modules", type=int, default=1, help="modules of the arm (3 tendons each)")
-    live.add_argument("--wait", type=float, default=20.0,
-                      help="wall s allowed for the graph and the first pose, and for any stall while playing")
+    live.add_argument(
+        "--wait",
+        type=float,
+        default=20.0,
+        help="wall s allowed for the graph and the first pose, and for any stall while playing",
+    )
     live.add_argument("--use-sim-time", action="store_true", help="run on /clock (sim_node with publish_clock)")
     _add_design_options(live, d)
     _add_fit_options(live)
-    e = sub.add_parser("excitation", help="write the excitation (CSV: t, tendon_1..tendon_3N) for a rig to play",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                       description="The multisine per tendon (distinct interleaved frequency lines per tendon, "
-                       "each spanning [--low, --high]) as a CSV of positions; publish it on cpg/command at "
-                       "--rate with cpg_node stopped while recording tracker/pose and cpg/command.")
+    e = sub.add_parser(
+        "excitation",
+        help="write the excitation (CSV: t, tendon_1..tendon_3N) for a rig to play",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="The multisine per tendon (distinct interleaved frequency lines per tendon, "
+        "each spanning [--low, --high]) as a CSV of positions; publish it on cpg/command at "
+        "--rate with cpg_node stopped while recording tracker/pose and cpg/command.",
+    )
     e.add_argument("--out", type=Path, required=True, help="CSV file to write")
     e.add_argument("--modules", type=int, default=1, help="modules of the arm (3 tendons each)")
     _add_design_options(e, d)
@@ -90,15 +102,32 @@ def _design(args: argparse.Namespace) -> ExcitationDesign:
 def _add_fit_options(p: argparse.ArgumentParser) -> None:
     """What the fit of a recording needs: the same for a bag and a live run."""
     p.add_argument("--out", type=Path, required=True, help="the overlay to write (YAML, /**: ros__parameters)")
-    p.add_argument("--bias", type=float, nargs="+", default=[0.01], metavar="B",
-                   help="assumed bias shortening b per module (one value: every module), m; only L0 - b is "
-                   "observable, the overlay's L0 is the identified L0 - b plus this")
-    p.add_argument("--position-noise", type=float, default=3e-4, help="tracker position noise (std per axis), m: "
-                   "the weight of the position residuals")
-    p.add_argument("--orientation-noise", type=float, default=0.2,
-                   help="tracker orientation noise, deg: the weight of the orientation residuals")
-    p.add_argument("--no-orientation", action="store_true",
-                   help="fit positions only (a tracker whose orientation is missing or not to be trusted)")
+    p.add_argument(
+        "--bias",
+        type=float,
+        nargs="+",
+        default=[0.01],
+        metavar="B",
+        help="assumed bias shortening b per module (one value: every module), m; only L0 - b is "
+        "observable, the overlay's L0 is the identified L0 - b plus this",
+    )
+    p.add_argument(
+        "--position-noise",
+        type=float,
+        default=3e-4,
+        help="tracker position noise (std per axis), m: the weight of the position residuals",
+    )
+    p.add_argument(
+        "--orientation-noise",
+        type=float,
+        default=0.2,
+        help="tracker orientation noise, deg: the weight of the orientation residuals",
+    )
+    p.add_argument(
+        "--no-orientation",
+        action="store_true",
+        help="fit positions only (a tracker whose orientation is missing or not to be trusted)",
+    )
 
 
 def _biases(args: argparse.Namespace, n_mod: int, what: str) -> list[float]:
@@ -111,8 +140,12 @@ def _biases(args: argparse.Namespace, n_mod: int, what: str) -> list[float]:
 def _fit_and_write(rec: Recording, args: argparse.Namespace) -> int:
     """Fit a recording (a bag's or a live run's), print the table, write the overlay atomically."""
     bias = _biases(args, rec.n_tendons // 3, f"the recording has {rec.n_tendons} tendons")
-    result = identify(rec, bias, position_noise_m=args.position_noise,
-                      orientation_noise_deg=None if args.no_orientation else args.orientation_noise)
+    result = identify(
+        rec,
+        bias,
+        position_noise_m=args.position_noise,
+        orientation_noise_deg=None if args.no_orientation else args.orientation_noise,
+    )
     print(table(result))
     write_overlay(result, args.out)
     print(f"wrote {args.out}")

@@ -123,9 +123,13 @@ class ExcitationPlayer(Node):
     def _other_publishers(self) -> list[str]:
         """Names of the other publishers of cpg/command ('' for one whose node is not named yet)."""
         me = (self.get_name(), self.get_namespace())
-        return sorted({"" if UNKNOWN in i.node_name else f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                       for i in self.get_publishers_info_by_topic(self._pub.topic_name)
-                       if (i.node_name, i.node_namespace) != me})
+        return sorted(
+            {
+                "" if UNKNOWN in i.node_name else f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                for i in self.get_publishers_info_by_topic(self._pub.topic_name)
+                if (i.node_name, i.node_namespace) != me
+            }
+        )
 
     def _missing(self) -> list[str]:
         """What the run still needs ([] = ready); IdentifyError for what waiting cannot fix."""
@@ -135,8 +139,7 @@ class ExcitationPlayer(Node):
             missing.append(f"no publisher of {self._sub.topic_name} (tracker_node or sim_node)")
         elif not self.poses:
             missing.append(f"no pose on {self._sub.topic_name} yet")
-        consumers = _typed(self.get_subscriptions_info_by_topic, self._pub.topic_name, COMMAND_TYPE,
-                           "subscribed")
+        consumers = _typed(self.get_subscriptions_info_by_topic, self._pub.topic_name, COMMAND_TYPE, "subscribed")
         if not consumers:
             missing.append(f"nothing subscribed to {self._pub.topic_name} (motor_node or sim_node)")
         if self._sim_time and self.get_clock().now().nanoseconds == 0:
@@ -163,7 +166,8 @@ class ExcitationPlayer(Node):
                 names = ", ".join(n or "a node not named yet" for n in others)
                 raise IdentifyError(
                     f"{self._pub.topic_name} has another publisher ({names}): stop cpg_node (and anything else "
-                    "commanding the arm) before softarm-identify live")
+                    "commanding the arm) before softarm-identify live"
+                )
             if others:  # not named yet: neither start nor count the wait against the graph
                 return
             if self._t0 is None:
@@ -190,8 +194,10 @@ class ExcitationPlayer(Node):
         self._pose_seen = (now, len(self.poses))
         self._last_progress = now
         self._tick_timer = self.create_timer(self._period, self._tick)  # on the node clock, like cpg_node
-        self.get_logger().info(f"graph ready ({len(self.poses)} poses so far): holding the start position "
-                               f"{SETTLE_S:g} s, then playing the excitation")
+        self.get_logger().info(
+            f"graph ready ({len(self.poses)} poses so far): holding the start position "
+            f"{SETTLE_S:g} s, then playing the excitation"
+        )
 
     def _watch_run(self, now: float) -> None:
         wait = self._config.wait_s
@@ -207,8 +213,9 @@ class ExcitationPlayer(Node):
         if now - self._last_progress >= PROGRESS_S:
             self._last_progress = now
             tau = min(max(self._tau, 0.0), self._duration)
-            self.get_logger().info(f"excitation {tau:.1f} / {self._duration:g} s, {len(self.commands)} commands, "
-                                   f"{len(self.poses)} poses")
+            self.get_logger().info(
+                f"excitation {tau:.1f} / {self._duration:g} s, {len(self.commands)} commands, {len(self.poses)} poses"
+            )
 
     def _tick(self) -> None:
         if self.finished or self.error or self._t0 is None:
@@ -258,8 +265,9 @@ class ExcitationPlayer(Node):
         self.finished = True
         if self.commands:
             self.window = (self.commands[0][0], self.commands[-1][0])
-        self.get_logger().info(f"done: {len(self.commands)} commands, {len(self.poses)} poses; the arm holds "
-                               "the start position")
+        self.get_logger().info(
+            f"done: {len(self.commands)} commands, {len(self.poses)} poses; the arm holds the start position"
+        )
         self.context.try_shutdown()  # ends run_node's spin; the fit runs outside ROS
 
     def _fail(self, text: str) -> None:
@@ -282,8 +290,10 @@ class ExcitationPlayer(Node):
         # Later poses show commands the Recording does not hold (its model holds the last one).
         poses = [p for p in self.poses if first <= p[0] <= last]
         if not poses:
-            raise IdentifyError(f"no tracker/pose stamped during the excitation ({len(self.poses)} poses in all, "
-                                f"commands stamped {first:.2f}..{last:.2f} s): is the tracker on the same clock?")
+            raise IdentifyError(
+                f"no tracker/pose stamped during the excitation ({len(self.poses)} poses in all, "
+                f"commands stamped {first:.2f}..{last:.2f} s): is the tracker on the same clock?"
+            )
         return recording_from_messages(self.commands, poses, self._source)
 
 
@@ -296,8 +306,9 @@ def play(config: LiveConfig, namespace: str, ros_args: list[str] | None = None) 
         holder.append(ExcitationPlayer(config, namespace))
         return holder[0]
 
-    code = run_node(factory, NODE_NAME, ["softarm-identify", *(ros_args or [])],
-                    cleanup=lambda _node: holder[0].on_stop())
+    code = run_node(
+        factory, NODE_NAME, ["softarm-identify", *(ros_args or [])], cleanup=lambda _node: holder[0].on_stop()
+    )
     if not holder:
         raise IdentifyError(f"the node did not start (exit code {code}: see the log above)")
     node = holder[0]

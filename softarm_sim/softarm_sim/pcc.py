@@ -44,8 +44,9 @@ def sinc(theta: np.ndarray) -> np.ndarray:
     return np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(theta) / safe)
 
 
-def configuration(x: np.ndarray, geometry: ModuleGeometry,
-                  angles: np.ndarray = ACTUATOR_ANGLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def configuration(
+    x: np.ndarray, geometry: ModuleGeometry, angles: np.ndarray = ACTUATOR_ANGLES
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One module's tendon shortenings (..., T) → curvature vector (u, v) and arc length s, each (...).
 
     ci = (s − li)/s = κ·d·cos(βi − φ) with T evenly spaced βi gives κ(cos φ, sin φ) = (2/(T·d))·Σ ci (cos βi, sin βi).
@@ -53,8 +54,9 @@ def configuration(x: np.ndarray, geometry: ModuleGeometry,
     return _configuration(np.asarray(x, dtype=float), geometry, np.cos(angles), np.sin(angles))
 
 
-def _configuration(x: np.ndarray, geometry: ModuleGeometry, cos_b: np.ndarray,
-                   sin_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _configuration(
+    x: np.ndarray, geometry: ModuleGeometry, cos_b: np.ndarray, sin_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`configuration` with the actuators' cos βi, sin βi precomputed."""
     lengths = geometry.rest_length - geometry.bias - x
     s = np.add.reduce(lengths, axis=-1) / lengths.shape[-1]  # the mean, without np.mean's overhead
@@ -104,14 +106,14 @@ def _rotation(wx: np.ndarray, wy: np.ndarray, bend: np.ndarray) -> np.ndarray:
     R = I + sinc(κs)·K + ((1 − cos κs)/(κs)²)·K², no division by κ."""
     rx, ry = -wy, wx
     zero = np.zeros_like(rx)
-    k = np.stack([np.stack([zero, zero, ry], -1), np.stack([zero, zero, -rx], -1),
-                  np.stack([-ry, rx, zero], -1)], -2)
+    k = np.stack([np.stack([zero, zero, ry], -1), np.stack([zero, zero, -rx], -1), np.stack([-ry, rx, zero], -1)], -2)
     eye = np.broadcast_to(np.eye(3), k.shape)
     return eye + sinc(bend)[..., None, None] * k + one_minus_cos_over_sq(bend)[..., None, None] * (k @ k)
 
 
-def module_tip(x: np.ndarray, geometry: ModuleGeometry,
-               angles: np.ndarray = ACTUATOR_ANGLES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def module_tip(
+    x: np.ndarray, geometry: ModuleGeometry, angles: np.ndarray = ACTUATOR_ANGLES
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One module in its own base frame: tip position (..., 3), rotation (..., 3, 3), quaternion (..., 4)."""
     return _module_tip(np.asarray(x, dtype=float), geometry, np.cos(angles), np.sin(angles))
 
@@ -228,7 +230,7 @@ def backbone(x: np.ndarray, arm: ArmLayout | ModuleGeometry, points_per_module: 
         bend = np.hypot(u, v)[..., None] * sigma
         lateral = sigma * sigma * one_minus_cos_over_sq(bend)
         local = np.stack([u[..., None] * lateral, v[..., None] * lateral, sigma * sinc(bend)], axis=-1)
-        out[..., 1 + m * p: 1 + (m + 1) * p, :] = position[..., None, :] + local @ np.swapaxes(rotation, -1, -2)
+        out[..., 1 + m * p : 1 + (m + 1) * p, :] = position[..., None, :] + local @ np.swapaxes(rotation, -1, -2)
         tip, r, _ = _module_tip(x[..., part], geometry, k.cos_b, k.sin_b)
         position = position + (rotation @ tip[..., None])[..., 0]
         rotation = rotation @ r

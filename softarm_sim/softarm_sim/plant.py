@@ -105,8 +105,9 @@ class StreamingPlant:
         if self.reset_estimator:
             self.estimator.reset()
         est = self.estimator
-        settled = self._run_until(lambda: est.features is not None and est.settledness >= self.threshold,
-                                  self.timeout_s)
+        settled = self._run_until(
+            lambda: est.features is not None and est.settledness >= self.threshold, self.timeout_s
+        )
         if not settled or est.features is None:
             return np.full(5, np.nan)
         return np.array(est.features, dtype=float)

@@ -30,8 +30,13 @@ class SteadyState:
     The methods take actions (..., 2n − 1) and validate them; the ``*_unchecked`` ones take a
     float array already validated for this arm (the plant's hot path validates once)."""
 
-    def __init__(self, config: CPGConfig, arm: ArmLayout | ModuleGeometry | None = None,
-                 fidelity: Fidelity = KINEMATIC, samples: int = DEFAULT_SAMPLES) -> None:
+    def __init__(
+        self,
+        config: CPGConfig,
+        arm: ArmLayout | ModuleGeometry | None = None,
+        fidelity: Fidelity = KINEMATIC,
+        samples: int = DEFAULT_SAMPLES,
+    ) -> None:
         self.config, self.fidelity, self.samples = config, fidelity, int(samples)
         self.layout = as_layout(arm) if arm is not None else None
         t = np.arange(self.samples) / (self.samples * config.frequency_hz)
@@ -45,8 +50,9 @@ class SteadyState:
         # xi(t) = Ai + gain·Ai·cos(ωt + ψi) = [1, gain·cos ωt, −gain·sin ωt] · (Ai, Ai cos ψi, Ai sin ψi):
         # the tip needs only linear maps of the tendons (ArmKinematics.mix), so it takes the
         # three-term form through them instead of the (samples × n) tendon signals.
-        self._terms = np.column_stack([np.ones(self.samples), self.gain * np.cos(self.phase[:, 0]),
-                                       -self.gain * np.sin(self.phase[:, 0])])
+        self._terms = np.column_stack(
+            [np.ones(self.samples), self.gain * np.cos(self.phase[:, 0]), -self.gain * np.sin(self.phase[:, 0])]
+        )
 
     def _check(self, actions: np.ndarray) -> np.ndarray:
         if self.layout is None:

@@ -110,8 +110,12 @@ class TwinParams:
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
                     raise ValueError(f"twin parameter segments must be an integer in [{lo}, {hi}], got {value!r}")
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-                    or not math.isfinite(value) or not lo <= value <= hi:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.number))
+                or not math.isfinite(value)
+                or not lo <= value <= hi
+            ):
                 raise ValueError(f"twin parameter {name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
         if self.mounting not in MOUNTINGS:
             raise ValueError(f"twin parameter mounting must be one of {', '.join(MOUNTINGS)}, got {self.mounting!r}")
@@ -188,24 +192,29 @@ def build_mjcf(layout: ArmLayout | ModuleGeometry, params: TwinParams) -> str:
             out.append(f'<site name="{name}" pos="{_f(x)} {_f(y)} 0" size="0.002"/>')
         return "".join(out)
 
-    kb, kt, ka = (n * p.bending_stiffness_nm_per_rad, n * p.torsion_stiffness_nm_per_rad,
-                  n * p.axial_stiffness_n_per_m)
-    cb, ct, ca = (n * p.bending_damping_nms_per_rad, n * p.torsion_damping_nms_per_rad,
-                  n * p.axial_damping_ns_per_m)
+    kb, kt, ka = (n * p.bending_stiffness_nm_per_rad, n * p.torsion_stiffness_nm_per_rad, n * p.axial_stiffness_n_per_m)
+    cb, ct, ca = (n * p.bending_damping_nms_per_rad, n * p.torsion_damping_nms_per_rad, n * p.axial_damping_ns_per_m)
     # One "ball joint" = bend about x, bend about y, twist about z, then the axial slide.
-    joint_specs = (("bx", "hinge", "1 0 0", kb, cb), ("by", "hinge", "0 1 0", kb, cb),
-                   ("tw", "hinge", "0 0 1", kt, ct), ("ax", "slide", "0 0 1", ka, ca))
+    joint_specs = (
+        ("bx", "hinge", "1 0 0", kb, cb),
+        ("by", "hinge", "0 1 0", kb, cb),
+        ("tw", "hinge", "0 0 1", kt, ct),
+        ("ax", "slide", "0 0 1", ka, ca),
+    )
     # The first module's base disc is fixed to the world.
     world_sites = ""
     for m, geom in enumerate(layout.modules):
         h = geom.rest_length / n
         disc_r = 1.25 * geom.actuator_radius
         # The base disc and the backbone stub up to the first joint (massless: drawn only).
-        base = (disc_sites(m, 0, geom) + f'<geom type="capsule" fromto="0 0 0 0 0 {_f(0.5 * h)}" '
-                f'size="{_f(p.backbone_radius_m)}" mass="0" rgba="0.85 0.45 0.2 1"/>')
+        base = (
+            disc_sites(m, 0, geom) + f'<geom type="capsule" fromto="0 0 0 0 0 {_f(0.5 * h)}" '
+            f'size="{_f(p.backbone_radius_m)}" mass="0" rgba="0.85 0.45 0.2 1"/>'
+        )
         if m == 0:
-            world_sites = (f'<geom name="base_disc" type="cylinder" size="{_f(disc_r)} 0.002" '
-                           f'rgba="0.3 0.3 0.3 1"/>' + base)
+            world_sites = (
+                f'<geom name="base_disc" type="cylinder" size="{_f(disc_r)} 0.002" rgba="0.3 0.3 0.3 1"/>' + base
+            )
         else:  # module m's tendons start on module m − 1's tip disc
             body_open[-1] = body_open[-1].replace("<!--tipsites-->", base)
         for k in range(n):
@@ -220,17 +229,21 @@ def build_mjcf(layout: ArmLayout | ModuleGeometry, params: TwinParams) -> str:
             joints = "".join(
                 f'<joint name="m{m + 1}_s{k + 1}_{name}" type="{kind}" axis="{axis}" stiffness="{_f(stiff)}" '
                 f'damping="{_f(damp)}"/>'
-                for name, kind, axis, stiff, damp in joint_specs)
+                for name, kind, axis, stiff, damp in joint_specs
+            )
             geoms = (
                 f'<geom type="capsule" fromto="0 0 0 0 0 {_f(length)}" '
                 f'size="{_f(p.backbone_radius_m)}" mass="{_f(seg_mass)}" rgba="0.85 0.45 0.2 1"/>'
             )
             # The disc midway between this joint and the next (the tip disc on the last link).
-            disc = (f'<body name="m{m + 1}_disc{k + 1}" pos="0 0 {_f(0.5 * h)}">'
-                    f'<geom type="cylinder" size="{_f(disc_r)} 0.002" mass="{_f(max(disc_mass, 1e-6))}" '
-                    f'rgba="0.8 0.8 0.85 0.3"/>{disc_sites(m, k + 1, geom)}'
-                    + ('<site name="tip" size="0.004" rgba="1 0 0 1"/>' if last and m == layout.n_modules - 1 else "")
-                    + ("<!--tipsites-->" if last else "") + "</body>")
+            disc = (
+                f'<body name="m{m + 1}_disc{k + 1}" pos="0 0 {_f(0.5 * h)}">'
+                f'<geom type="cylinder" size="{_f(disc_r)} 0.002" mass="{_f(max(disc_mass, 1e-6))}" '
+                f'rgba="0.8 0.8 0.85 0.3"/>{disc_sites(m, k + 1, geom)}'
+                + ('<site name="tip" size="0.004" rgba="1 0 0 1"/>' if last and m == layout.n_modules - 1 else "")
+                + ("<!--tipsites-->" if last else "")
+                + "</body>"
+            )
             body_open.append(f'<body name="m{m + 1}_s{k + 1}" pos="0 0 {_f(pos_z)}">{joints}{geoms}{disc}')
             depth += 1
     chain = "".join(body_open).replace("<!--tipsites-->", "") + "</body>" * depth
@@ -238,20 +251,23 @@ def build_mjcf(layout: ArmLayout | ModuleGeometry, params: TwinParams) -> str:
     for j in range(layout.n_tendons):
         geom = layout.modules[j // t_per]
         path = "".join(f'<site site="{s}"/>' for s in sites[j])
-        tendons.append(f'<spatial name="tendon_{j + 1}" width="0.0015" rgba="0.1 0.3 0.9 1" '
-                       f'frictionloss="{_f(p.tendon_friction_n)}">{path}</spatial>')
+        tendons.append(
+            f'<spatial name="tendon_{j + 1}" width="0.0015" rgba="0.1 0.3 0.9 1" '
+            f'frictionloss="{_f(p.tendon_friction_n)}">{path}</spatial>'
+        )
         lo = geom.rest_length - geom.bias - 0.5 * geom.rest_length
         actuators.append(
             f'<position name="tendon_{j + 1}" tendon="tendon_{j + 1}" kp="{_f(p.tendon_stiffness_n_per_m)}" '
             f'kv="{_f(p.tendon_damping_ns_per_m)}" forcelimited="true" forcerange="{_f(-p.tendon_max_force_n)} 0" '
-            f'ctrllimited="true" ctrlrange="{_f(lo)} {_f(geom.rest_length)}"/>')
+            f'ctrllimited="true" ctrlrange="{_f(lo)} {_f(geom.rest_length)}"/>'
+        )
     return (
         '<mujoco model="softarm_twin">'
         f'<option timestep="{_f(p.timestep_s)}" gravity="0 0 {_f(g)}" integrator="implicitfast">'
         '<flag contact="disable"/></option>'
         '<visual><global offwidth="800" offheight="800"/></visual>'
         f'<worldbody><light pos="0.5 -0.5 1.2" dir="-0.4 0.4 -1"/>{world_sites}{chain}</worldbody>'
-        f'<tendon>{"".join(tendons)}</tendon><actuator>{"".join(actuators)}</actuator></mujoco>'
+        f"<tendon>{''.join(tendons)}</tendon><actuator>{''.join(actuators)}</actuator></mujoco>"
     )
 
 
@@ -330,8 +346,13 @@ class TwinArm:
     sample time and returns the samples due (tracker rate, latency, noise from ``fidelity``; a
     non-zero ``actuator_lag_s`` filters the command first, as a motor lag)."""
 
-    def __init__(self, layout: ArmLayout | ModuleGeometry, params: TwinParams | None = None,
-                 fidelity: Fidelity = TWIN_TRACKER, rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self,
+        layout: ArmLayout | ModuleGeometry,
+        params: TwinParams | None = None,
+        fidelity: Fidelity = TWIN_TRACKER,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         self.twin = Twin(layout, params)
         self.layout = self.twin.layout
         self.fidelity = fidelity
@@ -416,9 +437,16 @@ class TwinPlant(StreamingPlant):
     into the arm, tracker samples into a streaming estimator, settle, read the features) with
     the twin as the arm. No closed form exists, so features are streaming ones only."""
 
-    def __init__(self, cpg, layout: ArmLayout | ModuleGeometry,
-                 estimator: Callable[[float], FeatureEstimator], rng: np.random.Generator,
-                 params: TwinParams | None = None, fidelity: Fidelity = TWIN_TRACKER, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        cpg,
+        layout: ArmLayout | ModuleGeometry,
+        estimator: Callable[[float], FeatureEstimator],
+        rng: np.random.Generator,
+        params: TwinParams | None = None,
+        fidelity: Fidelity = TWIN_TRACKER,
+        **kwargs: Any,
+    ) -> None:
         arm = TwinArm(layout, params, fidelity, rng)
         super().__init__(cpg, arm.layout, fidelity, estimator, rng, arm_model=arm, **kwargs)
 
@@ -446,8 +474,14 @@ def gl_available() -> tuple[bool, str]:
         return False, f"{type(e).__name__}: {e} (MUJOCO_GL={os.environ.get('MUJOCO_GL', 'unset')})"
 
 
-def render_pose(layout: ArmLayout | ModuleGeometry, shortenings: np.ndarray, tip_path: np.ndarray | None = None,
-                params: TwinParams | None = None, width: int = 640, height: int = 640) -> np.ndarray:
+def render_pose(
+    layout: ArmLayout | ModuleGeometry,
+    shortenings: np.ndarray,
+    tip_path: np.ndarray | None = None,
+    params: TwinParams | None = None,
+    width: int = 640,
+    height: int = 640,
+) -> np.ndarray:
     """An RGB image (height, width, 3) of the twin held at ``shortenings`` (settled) with
     ``tip_path`` (K, 3), positions in softarm_base, drawn as a red polyline."""
     import mujoco
@@ -469,8 +503,14 @@ def render_pose(layout: ArmLayout | ModuleGeometry, shortenings: np.ndarray, tip
             if scene.ngeom >= scene.maxgeom:
                 break
             geom = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9),
-                                np.array([1.0, 0.1, 0.1, 1.0], dtype=np.float32))
+            mujoco.mjv_initGeom(
+                geom,
+                mujoco.mjtGeom.mjGEOM_CAPSULE,
+                np.zeros(3),
+                np.zeros(3),
+                np.zeros(9),
+                np.array([1.0, 0.1, 0.1, 1.0], dtype=np.float32),
+            )
             mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.0025, a, b)
             scene.ngeom += 1
         return renderer.render().copy()

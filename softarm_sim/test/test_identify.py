@@ -31,13 +31,21 @@ pytestmark = pytest.mark.unit
 DELAY_S = 0.1  # sim_node's command_delay_s
 # The hidden arm: the issue's mismatch (L0 +10 %, d -10 %, b = 0.015 m, a weak actuator) plus
 # offsets, a 50 ms lag and a tracker frame turned and shifted.
-TRUTH = SimModel(ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
-                 ArmCalibration((1.0, 0.9, 1.05), (0.001, -0.0005, 0.0), (0.05, -0.02, 0.3), (5.0, -3.0, 30.0)),
-                 0.05)
+TRUTH = SimModel(
+    ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
+    ArmCalibration((1.0, 0.9, 1.05), (0.001, -0.0005, 0.0), (0.05, -0.02, 0.3), (5.0, -3.0, 30.0)),
+    0.05,
+)
 
 
-def simulate(truth: SimModel, duration_s: float, seed: int = 1, orientation: bool = True,
-             still: bool = False, tracker: Fidelity = REALISTIC) -> Recording:
+def simulate(
+    truth: SimModel,
+    duration_s: float,
+    seed: int = 1,
+    orientation: bool = True,
+    still: bool = False,
+    tracker: Fidelity = REALISTIC,
+) -> Recording:
     """The excitation through the streaming SimulatedArm (realistic tracker: 80 Hz, 20 ms latency,
     0.3 mm noise, 0.5 mm drifting bias, quantisation) with the arm following DELAY_S behind."""
     fidelity = truth.fidelity(tracker)
@@ -49,8 +57,15 @@ def simulate(truth: SimModel, duration_s: float, seed: int = 1, orientation: boo
             stamps.append(s.stamp)
             positions.append(s.position)
             quats.append(s.orientation)
-    return Recording(t + 1000.0, x, np.array(stamps) + 1000.0, np.array(positions), v, "simulation",
-                     np.array(quats) if orientation else None)
+    return Recording(
+        t + 1000.0,
+        x,
+        np.array(stamps) + 1000.0,
+        np.array(positions),
+        v,
+        "simulation",
+        np.array(quats) if orientation else None,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -147,20 +162,25 @@ def _still() -> Recording:
 
 # ------------------------------------------------------------------ bags
 
+
 def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
+
     def stamp(s: float):
         ns = round(s * 1e9)
         return T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         cmd = w.add_connection("/softarm/cpg/command", "sensor_msgs/msg/JointState", typestore=store)
-        pose = w.add_connection("/softarm/tracker/pose", "geometry_msgs/msg/PoseStamped", typestore=store) \
-            if poses else None
+        pose = (
+            w.add_connection("/softarm/tracker/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+            if poses
+            else None
+        )
         events = [(t, "c", k) for k, t in enumerate(rec.command_t)]
         if poses:
             events += [(t, "p", k) for k, t in enumerate(rec.pose_t)]
@@ -169,16 +189,20 @@ def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
                 msg = T["sensor_msgs/msg/JointState"](
                     header=T["std_msgs/msg/Header"](stamp=stamp(t), frame_id=""),
                     name=["tendon_2", "tendon_1", "tendon_3"],  # any order: the reader sorts by name
-                    position=rec.command_x[k][[1, 0, 2]], velocity=rec.command_v[k][[1, 0, 2]],
-                    effort=np.zeros(0))
+                    position=rec.command_x[k][[1, 0, 2]],
+                    velocity=rec.command_v[k][[1, 0, 2]],
+                    effort=np.zeros(0),
+                )
                 w.write(cmd, round(t * 1e9), store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
             else:
                 p, q = rec.pose_p[k], rec.pose_q[k]
                 msg = T["geometry_msgs/msg/PoseStamped"](
                     header=T["std_msgs/msg/Header"](stamp=stamp(t), frame_id="softarm_base"),
-                    pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                                                     orientation=T["geometry_msgs/msg/Quaternion"](
-                                                         x=q[0], y=q[1], z=q[2], w=q[3])))
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                    ),
+                )
                 w.write(pose, round(t * 1e9), store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
     return path
 

@@ -60,8 +60,7 @@ def test_tip_lies_on_a_circular_arc_that_reproduces_the_actuator_lengths(x):
     theta = 2 * np.arctan2(rho, p[2])
     kappa = theta / s
     phi = np.arctan2(p[1], p[0])
-    np.testing.assert_allclose(s * (1 - kappa * G.actuator_radius * np.cos(ACTUATOR_ANGLES - phi)), lengths,
-                               atol=1e-12)
+    np.testing.assert_allclose(s * (1 - kappa * G.actuator_radius * np.cos(ACTUATOR_ANGLES - phi)), lengths, atol=1e-12)
     # and the chord has the arc's length: 2 sin(θ/2)/κ.
     if kappa > 1e-9:
         np.testing.assert_allclose(np.linalg.norm(p), 2 * np.sin(theta / 2) / kappa, rtol=1e-9)
@@ -74,8 +73,9 @@ def test_tip_is_continuous_through_zero_curvature():
     assert np.all(np.isfinite(p)) and np.all(np.isfinite(q))
     # Near κ = 0 the lateral tip offset is linear in the shortening: p_x ≈ s·x1/(3d)·… to first order.
     s = G.rest_length - G.bias - eps / 3
-    np.testing.assert_allclose(p[:20, 0], s[:20] ** 2 * (2 / (3 * G.actuator_radius)) * (eps[:20] / s[:20]) / 2,
-                               rtol=1e-4)  # ci = (s − li)/s loses digits to cancellation at 1e-12
+    np.testing.assert_allclose(
+        p[:20, 0], s[:20] ** 2 * (2 / (3 * G.actuator_radius)) * (eps[:20] / s[:20]) / 2, rtol=1e-4
+    )  # ci = (s − li)/s loses digits to cancellation at 1e-12
     # No jump where the implementation switches from the series to the closed form.
     assert np.all(np.abs(np.diff(p, axis=0)) <= np.abs(np.diff(eps))[:, None] * 2 + 1e-15)
 
@@ -121,6 +121,7 @@ def test_bad_geometry_is_refused(kwargs):
 
 # --- the simulator's single-trial fast path, pinned to the batched reference ---------------
 
+
 def _reference_tip(x, layout):
     """The PCC chain written out with the public per-module functions (no cached constants)."""
     from softarm_sim.pcc import module_tip
@@ -128,7 +129,7 @@ def _reference_tip(x, layout):
     t = layout.tendons_per_module
     position, rotation = np.zeros(x.shape[:-1] + (3,)), np.broadcast_to(np.eye(3), x.shape[:-1] + (3, 3))
     for m, geometry in enumerate(layout.modules):
-        p, r, _ = module_tip(x[..., t * m:t * (m + 1)], geometry, layout.actuator_angles)
+        p, r, _ = module_tip(x[..., t * m : t * (m + 1)], geometry, layout.actuator_angles)
         position = position + (rotation @ p[..., None])[..., 0]
         rotation = rotation @ r
     return position
@@ -161,7 +162,7 @@ def test_exact_plant_single_trial_matches_the_batched_steady_state(modules, fide
     amplitudes = rng.uniform(0.005, 0.02, (50, layout.n_tendons))
     phases = layout.nominal_phases() + np.deg2rad(rng.uniform(-20.0, 20.0, (50, layout.n_tendons - 1)))
     actions = np.concatenate([amplitudes, phases], axis=1)
-    actions[0, :3 * modules] = 0.01  # equal amplitudes: the tip circles, bends stay non-zero
+    actions[0, : 3 * modules] = 0.01  # equal amplitudes: the tip circles, bends stay non-zero
     plant = ExactPlant(CPGConfig(), layout, PRESETS[fidelity])
     batch = steady_features(actions, CPGConfig(), layout, PRESETS[fidelity], samples=ExactPlant.SAMPLES)
     np.testing.assert_allclose(plant.measure(actions), batch, rtol=0, atol=1e-12)

@@ -94,10 +94,18 @@ def test_model_structure():
     assert sites == [f"m2_d{k}_t1" for k in range(13)]  # m2_d0: the sites on module 1's tip disc
 
 
-@pytest.mark.parametrize("name,value", [
-    ("segments", 5), ("segments", 2.5), ("tendon_stiffness_n_per_m", -1.0), ("timestep_s", 0.1),
-    ("gravity_m_s2", float("nan")), ("mounting", "sideways"), ("tendon_max_force_n", "lots"),
-])
+@pytest.mark.parametrize(
+    "name,value",
+    [
+        ("segments", 5),
+        ("segments", 2.5),
+        ("tendon_stiffness_n_per_m", -1.0),
+        ("timestep_s", 0.1),
+        ("gravity_m_s2", float("nan")),
+        ("mounting", "sideways"),
+        ("tendon_max_force_n", "lots"),
+    ],
+)
 def test_bad_parameters_refused_naming_them(name, value):
     with pytest.raises(ValueError, match=name):
         dataclasses.replace(TwinParams(), **{name: value})

@@ -40,9 +40,7 @@ EEPROM_WRITABLE = ((7, 64),)
 class Servo:
     def __init__(self, dxl_id: int, model: int, position: int) -> None:
         self.table = bytearray(256)
-        self.table[dp.ADDR_MODEL_NUMBER : dp.ADDR_MODEL_NUMBER + 2] = model.to_bytes(
-            2, "little"
-        )
+        self.table[dp.ADDR_MODEL_NUMBER : dp.ADDR_MODEL_NUMBER + 2] = model.to_bytes(2, "little")
         self.table[dp.ADDR_FIRMWARE_VERSION] = 46
         self.table[dp.ADDR_ID] = dxl_id
         self.table[8] = 1  # Baud Rate code 1 = 57600
@@ -97,22 +95,15 @@ class Servo:
         if self.watchdog_tripped and any(addr < b and a < end for a, b in dp.GOAL_VALUE_RANGES):
             return dp.ERR_DATA_RANGE  # goal values are read-only until the trip is cleared
         if addr <= dp.ADDR_BUS_WATCHDOG < end:
-            value = int.from_bytes(data[dp.ADDR_BUS_WATCHDOG - addr : dp.ADDR_BUS_WATCHDOG - addr + 1],
-                                   "little", signed=True)
+            value = int.from_bytes(
+                data[dp.ADDR_BUS_WATCHDOG - addr : dp.ADDR_BUS_WATCHDOG - addr + 1], "little", signed=True
+            )
             if not 0 <= value <= dp.BUS_WATCHDOG_MAX or (value and self.watchdog_tripped):
                 return dp.ERR_DATA_RANGE  # only 0 clears a trip
-        if addr <= dp.ADDR_TORQUE_ENABLE < end and data[
-            dp.ADDR_TORQUE_ENABLE - addr
-        ] not in (0, 1):
+        if addr <= dp.ADDR_TORQUE_ENABLE < end and data[dp.ADDR_TORQUE_ENABLE - addr] not in (0, 1):
             return dp.ERR_DATA_RANGE
-        if (
-            addr <= dp.ADDR_TORQUE_ENABLE < end
-            and data[dp.ADDR_TORQUE_ENABLE - addr]
-            and self.alert
-        ):
-            return (
-                dp.ERR_RESULT_FAIL
-            )  # cannot re-enable torque before the error is cleared
+        if addr <= dp.ADDR_TORQUE_ENABLE < end and data[dp.ADDR_TORQUE_ENABLE - addr] and self.alert:
+            return dp.ERR_RESULT_FAIL  # cannot re-enable torque before the error is cleared
         self.table[addr:end] = data
         return 0
 
@@ -144,16 +135,10 @@ class DynamixelEmulator(PtyDevice):
         lag_tau: float = 0.0,
         model: int = XL430_W250,
     ) -> None:
-        positions = (
-            initial_positions if initial_positions is not None else [0] * len(ids)
-        )
-        self.servos = {
-            i: Servo(i, model, p) for i, p in zip(ids, positions, strict=True)
-        }
+        positions = initial_positions if initial_positions is not None else [0] * len(ids)
+        self.servos = {i: Servo(i, model, p) for i, p in zip(ids, positions, strict=True)}
         self.lag_tau = lag_tau
-        self.goal_writes: list[
-            tuple[float, tuple[int, ...]]
-        ] = []  # (time, goals) per goal write
+        self.goal_writes: list[tuple[float, tuple[int, ...]]] = []  # (time, goals) per goal write
         self.writes: list[tuple[float, int, int, bytes, int]] = []  # WRITE: (time, id, addr, data, error)
         self._parser = dp.PacketParser()
         self._last_step = time.monotonic()
@@ -164,9 +149,7 @@ class DynamixelEmulator(PtyDevice):
 
     def goal_positions(self) -> np.ndarray:
         with self._lock:
-            return np.array(
-                [s.i32(dp.ADDR_GOAL_POSITION) for s in self.servos.values()]
-            )
+            return np.array([s.i32(dp.ADDR_GOAL_POSITION) for s in self.servos.values()])
 
     def present_positions(self) -> np.ndarray:
         with self._lock:
@@ -210,9 +193,7 @@ class DynamixelEmulator(PtyDevice):
             if bits:
                 s.table[dp.ADDR_TORQUE_ENABLE] = 0
 
-    def inject_error(
-        self, dxl_id: int, error: int = dp.ERR_RESULT_FAIL, count: int = 1
-    ) -> None:
+    def inject_error(self, dxl_id: int, error: int = dp.ERR_RESULT_FAIL, count: int = 1) -> None:
         with self._lock:
             self.servos[dxl_id].pending_error = error
             self.servos[dxl_id].pending_error_count = count
@@ -242,11 +223,7 @@ class DynamixelEmulator(PtyDevice):
     def _handle(self, pkt: dp.Packet) -> None:
         p = pkt.params
         now = time.monotonic()
-        if (
-            pkt.instruction == dp.SYNC_READ
-            and pkt.dxl_id == dp.BROADCAST_ID
-            and len(p) >= 5
-        ):
+        if pkt.instruction == dp.SYNC_READ and pkt.dxl_id == dp.BROADCAST_ID and len(p) >= 5:
             addr, length = (
                 int.from_bytes(p[0:2], "little"),
                 int.from_bytes(p[2:4], "little"),
@@ -256,11 +233,7 @@ class DynamixelEmulator(PtyDevice):
                     self.servos[dxl_id].heard(now)
                     self._answer_read(self.servos[dxl_id], addr, length)
             return
-        if (
-            pkt.instruction == dp.SYNC_WRITE
-            and pkt.dxl_id == dp.BROADCAST_ID
-            and len(p) >= 4
-        ):
+        if pkt.instruction == dp.SYNC_WRITE and pkt.dxl_id == dp.BROADCAST_ID and len(p) >= 4:
             addr, length = (
                 int.from_bytes(p[0:2], "little"),
                 int.from_bytes(p[2:4], "little"),
@@ -270,9 +243,7 @@ class DynamixelEmulator(PtyDevice):
                 servo = self.servos.get(p[k])
                 if servo is not None:
                     servo.heard(now)
-                    servo.write(
-                        addr, p[k + 1 : k + chunk]
-                    )  # no status packet for sync write
+                    servo.write(addr, p[k + 1 : k + chunk])  # no status packet for sync write
             self._log_goal_write(addr, length)
             return
         targets = (
@@ -335,21 +306,11 @@ class DynamixelEmulator(PtyDevice):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--link", help="stable symlink path for the bus (default: a temp path)"
-    )
-    parser.add_argument(
-        "--ids", type=int, nargs="+", default=[1, 2, 3], help="servo IDs"
-    )
-    parser.add_argument(
-        "--lag", type=float, default=0.0, help="first-order lag of present position, s"
-    )
-    parser.add_argument(
-        "--initial", type=int, nargs="+", help="initial present positions, ticks"
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--link", help="stable symlink path for the bus (default: a temp path)")
+    parser.add_argument("--ids", type=int, nargs="+", default=[1, 2, 3], help="servo IDs")
+    parser.add_argument("--lag", type=float, default=0.0, help="first-order lag of present position, s")
+    parser.add_argument("--initial", type=int, nargs="+", help="initial present positions, ticks")
     args = parser.parse_args(argv)
     emu = DynamixelEmulator(args.ids, args.link, args.initial, args.lag).start()
     return serve_until_stopped(

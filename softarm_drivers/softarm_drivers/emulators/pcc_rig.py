@@ -38,8 +38,7 @@ try:
     from softarm_sim.pcc import tip_pose
 except ImportError as exc:  # a clear message instead of a traceback from the CLI
     raise ImportError(
-        f"{exc}: pcc_rig needs softarm_sim (source the colcon workspace, or put the repo's "
-        "softarm_sim/ on PYTHONPATH)"
+        f"{exc}: pcc_rig needs softarm_sim (source the colcon workspace, or put the repo's softarm_sim/ on PYTHONPATH)"
     ) from exc
 
 # Tendon-map parameters shared with motor_node (same names as its parameters).
@@ -149,11 +148,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--zero-offsets", type=_ints, help="ticks at zero shortening, e.g. '0,0,0' (overrides)")
     p.add_argument("--directions", type=_ints, help="+1/-1 per motor, e.g. '1,1,1' (overrides)")
     geo = ModuleGeometry()
-    p.add_argument("--modules", type=int, default=1,
-                   help="arm modules in series (three tendons each): 3N emulated Dynamixels, ids 1..3N by default")
+    p.add_argument(
+        "--modules",
+        type=int,
+        default=1,
+        help="arm modules in series (three tendons each): 3N emulated Dynamixels, ids 1..3N by default",
+    )
     p.add_argument("--rest-length", type=float, default=geo.rest_length, help="module rest length L0, m")
-    p.add_argument("--actuator-radius", type=float, default=geo.actuator_radius,
-                   help="actuator distance from the backbone, m")
+    p.add_argument(
+        "--actuator-radius", type=float, default=geo.actuator_radius, help="actuator distance from the backbone, m"
+    )
     p.add_argument("--bias", type=float, default=geo.bias, help="fixed bias shortening of every actuator, m")
     return p
 
@@ -169,9 +173,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     m = rig.tendon_map
     print(f"motor bus: {rig.dynamixel.link_path}", flush=True)
     print(f"tracker:   {rig.trakstar.link_path}", flush=True)
-    print(f"tendon map: ids {list(rig.dynamixel.servos)}, {m.ticks_per_rev} ticks/rev, spool radius "
-          f"{m.spool_radius} m, zero offsets {list(m.zero_offsets)}, directions {list(m.directions)}", flush=True)
+    print(
+        f"tendon map: ids {list(rig.dynamixel.servos)}, {m.ticks_per_rev} ticks/rev, spool radius "
+        f"{m.spool_radius} m, zero offsets {list(m.zero_offsets)}, directions {list(m.directions)}",
+        flush=True,
+    )
     return serve_until_stopped(rig, ready="pcc rig ready (Ctrl-C to stop)")
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -45,9 +45,7 @@ class PtyDevice:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> Self:
-        self._thread = threading.Thread(
-            target=self._serve, name=type(self).__name__, daemon=True
-        )
+        self._thread = threading.Thread(target=self._serve, name=type(self).__name__, daemon=True)
         self._thread.start()
         return self
 
@@ -69,9 +67,7 @@ class PtyDevice:
 
     def _plug(self) -> None:
         master, slave = os.openpty()
-        tty.setraw(
-            slave
-        )  # termios is per device: raw from the first byte, no echo, no CR mapping
+        tty.setraw(slave)  # termios is per device: raw from the first byte, no echo, no CR mapping
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         self.slave_path = os.ttyname(slave)

@@ -26,9 +26,7 @@ from softarm_drivers.tendon_map import TendonMap
 TipFn = Callable[[np.ndarray], tuple[Sequence[float], Sequence[float]]]
 
 
-def straight_tip(
-    x: np.ndarray, length: float = 0.25
-) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+def straight_tip(x: np.ndarray, length: float = 0.25) -> tuple[tuple[float, float, float], tuple[float, ...]]:
     """Placeholder until the PCC model is plugged in: the tip moves down the axis by mean(x)."""
     return (0.0, 0.0, length - float(np.mean(x))), (0.0, 0.0, 0.0, 1.0)
 
@@ -49,12 +47,8 @@ class EmulatedRig:
         self.tendon_map = tendon_map or TendonMap()
         self._tracker_from_base = (base_from_tracker or Transform()).inverse()
         zero = self.tendon_map.to_ticks(self.tendon_map.min_position)
-        self.dynamixel = DynamixelEmulator(
-            ids, dynamixel_link, zero.tolist(), motor_lag
-        )
-        self.trakstar = TrakstarEmulator(
-            self._pose, trakstar_link, noise_std=tracker_noise
-        )
+        self.dynamixel = DynamixelEmulator(ids, dynamixel_link, zero.tolist(), motor_lag)
+        self.trakstar = TrakstarEmulator(self._pose, trakstar_link, noise_std=tracker_noise)
 
     def tendon_metres(self) -> np.ndarray:
         return self.tendon_map.to_metres(self.dynamixel.present_positions())
@@ -80,20 +74,12 @@ def _load(spec: str) -> TipFn:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--tip-fn", help="module:function mapping tendon metres to (xyz, quaternion x, y, z, w)"
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tip-fn", help="module:function mapping tendon metres to (xyz, quaternion x, y, z, w)")
     parser.add_argument("--dynamixel-link", help="stable path for the motor bus")
     parser.add_argument("--trakstar-link", help="stable path for the tracker")
-    parser.add_argument(
-        "--motor-lag", type=float, default=0.0, help="servo first-order lag, s"
-    )
-    parser.add_argument(
-        "--tracker-noise", type=float, default=0.0, help="position noise std, m"
-    )
+    parser.add_argument("--motor-lag", type=float, default=0.0, help="servo first-order lag, s")
+    parser.add_argument("--tracker-noise", type=float, default=0.0, help="position noise std, m")
     parser.add_argument(
         "--spool-radius",
         type=float,

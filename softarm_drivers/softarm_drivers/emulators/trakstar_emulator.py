@@ -152,22 +152,12 @@ class TrakstarEmulator(PtyDevice):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--link", help="stable symlink path for the device (default: a temp path)"
-    )
-    parser.add_argument(
-        "--address", type=int, default=0, help="FBB address (0: standalone)"
-    )
-    parser.add_argument(
-        "--noise", type=float, default=0.0, help="position noise std, metres"
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--link", help="stable symlink path for the device (default: a temp path)")
+    parser.add_argument("--address", type=int, default=0, help="FBB address (0: standalone)")
+    parser.add_argument("--noise", type=float, default=0.0, help="position noise std, metres")
     args = parser.parse_args(argv)
-    emu = TrakstarEmulator(
-        link_path=args.link, address=args.address, noise_std=args.noise
-    ).start()
+    emu = TrakstarEmulator(link_path=args.link, address=args.address, noise_std=args.noise).start()
     return serve_until_stopped(emu, ready=f"trakSTAR emulator on {emu.link_path} -> {emu.slave_path} (Ctrl-C to stop)")
 
 
