@@ -190,8 +190,8 @@ def sim_graph(
     tmp_path_factory: pytest.TempPathFactory,
     install_dir: Path,
     env: dict[str, str],
-    probe: Probe,
-    policy_file: Path,  # noqa: F811
+    probe: Probe,  # noqa: F811
+    policy_file: Path,
 ) -> Iterator[tuple[helpers.ProcessManager, object]]:  # noqa: F811
     """sim_node (publish_clock, time scale 5) + cpg + estimator + learner on sim time, every sized
     node with modules:=2; yields the process manager and the learner once it is ready. Stopped
