@@ -40,7 +40,7 @@ def _final_mode(path: Path) -> int:
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
+def atomic_open(path: str | os.PathLike[str], mode: str = "wb") -> Iterator[IO[Any]]:
     """Write to a temporary file beside ``path``; fsync and rename it over ``path`` on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -62,7 +62,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
         os.close(dir_fd)
 
 
-def orphans(path: str | os.PathLike) -> list[Path]:
+def orphans(path: str | os.PathLike[str]) -> list[Path]:
     """Temporaries of :func:`atomic_open` for ``path`` left beside it (``.<name>.<random>.tmp``)."""
     path = Path(path)
     prefix = _temp_prefix(path)
@@ -74,7 +74,7 @@ def orphans(path: str | os.PathLike) -> list[Path]:
         return []
 
 
-def remove_orphans(path: str | os.PathLike) -> list[Path]:
+def remove_orphans(path: str | os.PathLike[str]) -> list[Path]:
     """Delete the temporaries a killed writer left for ``path``; returns what was removed.
 
     Only safe when nothing else is writing ``path`` right now (learner_node calls it at start-up)."""
@@ -86,7 +86,7 @@ def remove_orphans(path: str | os.PathLike) -> list[Path]:
     return removed
 
 
-def write_json(path: str | os.PathLike, payload: Any) -> None:
+def write_json(path: str | os.PathLike[str], payload: Any) -> None:
     with atomic_open(path, "w") as fh:
         json.dump(payload, fh, indent=2, sort_keys=True)
         fh.write("\n")

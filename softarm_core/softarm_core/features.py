@@ -82,7 +82,7 @@ def _fundamental_basis(n_samples: int, n_per_period: int) -> NDArray[np.float64]
     Cached (read-only): a simulated trial evaluates it for the same N every time."""
     n = np.arange(n_samples)
     arg = 2.0 * np.pi * n / n_per_period
-    basis = (2.0 / n_samples) * np.stack([np.cos(arg), np.sin(arg)], axis=1)
+    basis: NDArray[np.float64] = (2.0 / n_samples) * np.stack([np.cos(arg), np.sin(arg)], axis=1)
     basis.flags.writeable = False
     return basis
 
