@@ -76,7 +76,7 @@ except (OSError, AttributeError):
 
 
 def _die_with_parent() -> None:
-    _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    _PRCTL(1, signal.SIGTERM)  # type: ignore[misc]  # PR_SET_PDEATHSIG; only a preexec_fn when _PRCTL is set
 
 
 class Managed:

@@ -321,7 +321,7 @@ class _PortGuard:
     def __enter__(self) -> None:
         return None
 
-    def __exit__(
+    def __exit__(  # type: ignore[exit-return]  # never swallows: returns False or raises
         self,
         exc_type: type[BaseException] | None,
         exc: BaseException | None,

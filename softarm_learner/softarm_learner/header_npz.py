@@ -17,7 +17,7 @@ from softarm_core.atomic import atomic_open
 def write_header_npz(path: str | os.PathLike, header: dict, **arrays: np.ndarray) -> Path:
     path = Path(path)
     with atomic_open(path, "wb") as fh:
-        np.savez(fh, header=np.array(json.dumps(header)), **arrays)
+        np.savez(fh, header=np.array(json.dumps(header)), **arrays)  # type: ignore[arg-type]  # stubs: **arrays vs allow_pickle
     return path
 
 

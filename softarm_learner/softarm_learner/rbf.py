@@ -44,7 +44,7 @@ class RBFEncoder:
         rows = np.flatnonzero(periodic)
         # Only phases (dims 4, 5) can be periodic: a slice, so the circular wrap works in place.
         if len(rows) and np.array_equal(rows, np.arange(rows[0], rows[-1] + 1)):
-            rows = slice(int(rows[0]), int(rows[-1]) + 1)
+            rows = slice(int(rows[0]), int(rows[-1]) + 1)  # type: ignore[assignment]  # index rows or slice
         return centres, sigma, rows, periodic
 
     @cached_property

@@ -170,7 +170,7 @@ class BroydenEpisode(Episode):
         """The damped Gauss–Newton step from the best action, held inside the unit box."""
         if self.jacobian is None:
             self.jacobian = self._initial_jacobian()
-        u, e, _ = self._best
+        u, e, _ = self._best  # type: ignore[misc]  # propose() steps only once observe() set a best
         delta = box_lm_step(self.jacobian, e, u, self.damping)
         biggest = float(np.max(np.abs(delta))) if delta.size else 0.0
         if biggest > MAX_STEP:
@@ -179,7 +179,7 @@ class BroydenEpisode(Episode):
             # Nothing left to step along (a degenerate Jacobian, the box's corner) or stuck: look
             # around the best action with CACLA's σ of its reward instead of repeating it.
             self.damping = LAMBDA_START
-            self._sigma = self.settings.exploration.sigma(-self._best[2])
+            self._sigma = self.settings.exploration.sigma(-self._best[2])  # type: ignore[index]  # as above
             return np.clip(u + self._sigma * rng.standard_normal(u.shape), 0.0, 1.0)
         return np.clip(u + delta, 0.0, 1.0)
 

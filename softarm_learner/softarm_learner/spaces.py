@@ -28,7 +28,7 @@ PHASE_31_DEG = (220.0, 260.0)
 INTER_MODULE_DEG = (-20.0, 20.0)
 
 
-def _check_finite(name: str, values: np.ndarray, size: int | None = None) -> np.ndarray:
+def _check_finite(name: str, values: np.ndarray | tuple[float, ...], size: int | None = None) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if arr.ndim != 1 or (size is not None and arr.shape != (size,)) or not np.all(np.isfinite(arr)):
         what = f"{size} finite numbers" if size is not None else "a vector of finite numbers"

@@ -177,7 +177,7 @@ class Iteration(NamedTuple):
     """One measured iteration (immutable; a NamedTuple: a trial creates one, and a frozen
     dataclass's __init__ costs three times as much)."""
 
-    index: int  # 1-based
+    index: int  # type: ignore[assignment]  # 1-based; shadows tuple.index, which nothing calls
     action: np.ndarray  # SI, as published
     achieved: np.ndarray
     error: float

@@ -226,7 +226,7 @@ class SimModel:
         lag = get("actuator_lag_s")
         lag = None if lag is None else _param_float("actuator_lag_s", lag)
         try:
-            calibration = ArmCalibration(gains, offsets, t, rpy)
+            calibration = ArmCalibration(gains, offsets, t, rpy)  # type: ignore[arg-type]  # _param_list checked n = 3
         except ValueError as exc:
             raise ValueError(f"{exc} ({layout.describe()})") from exc
         return cls(layout, calibration, lag)

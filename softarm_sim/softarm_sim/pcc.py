@@ -176,7 +176,7 @@ class ArmKinematics:
             if m < n - 1:
                 r = _rotation(wx, wy, bend)
                 rotation = r if rotation is None else rotation @ r
-        return position
+        return position  # type: ignore[return-value]  # a layout has >= 1 module: the loop set it
 
 
 @lru_cache(maxsize=32)

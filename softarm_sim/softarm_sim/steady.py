@@ -85,7 +85,7 @@ class SteadyState:
         coef[..., 0, :] = amp
         np.multiply(amp, np.cos(psi), out=coef[..., 1, :])
         np.multiply(amp, np.sin(psi), out=coef[..., 2, :])
-        return self.kinematics.tip_position_of_mix(self._terms @ (coef @ self.kinematics.mix))
+        return self.kinematics.tip_position_of_mix(self._terms @ (coef @ self.kinematics.mix))  # type: ignore[union-attr]  # tips need the layout
 
     def features(self, actions: np.ndarray) -> np.ndarray:
         """Exact features (Ax, Ay, Az, φYX, φZX): (..., 5)."""
