@@ -1,11 +1,13 @@
-"""The node graph over a swappable back end (docs/DESIGN.md §10: the simulator publishes and subscribes
-exactly what the two drivers do), for tests that run one check against either.
+"""The node graph seen through ROS, for the graph tests: the shared names, the test's own probe
+node, request builders, and the graph over a swappable back end (docs/DESIGN.md §10: the
+simulator publishes and subscribes exactly what the two drivers do), for tests that run one check
+against either.
 
 Back ends: ``sim`` (sim_node) or ``rig`` (pcc_rig_emulator + tracker_node + motor_node on its
 ptys). Above them the same cpg_node, estimator_node and learner_node command lines, all on the
 wall clock (the drivers cannot use sim time, so the simulator runs in real time too and the
-upper graph is started identically). Probe, requests and the policy fixtures come from
-tests/test_learner_node.py.
+upper graph is started identically). The fixtures built on these (the trained policy, the probe,
+the simulated rig on sim time, learners) are in tests/conftest.py.
 """
 
 from __future__ import annotations
@@ -15,17 +17,28 @@ import math
 import os
 import subprocess
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
-from sensor_msgs.msg import JointState
-from test_learner_node import NS, STARTUP, Probe, executable
 
 import helpers
+
+try:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from softarm_interfaces.srv import SetTarget
+except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
+    pytest.fail(
+        f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
+        "source .venv/bin/activate && source ros_ws/install/setup.bash)",
+        pytrace=False,
+    )
 from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_learner.policy import Policy
@@ -34,9 +47,96 @@ from softarm_sim.fidelity import KINEMATIC
 from softarm_sim.pcc import tip_pose
 from softarm_sim.plant import ExactPlant
 
+NS = "/softarm"
+STARTUP = 30.0  # s, generous: rclpy start-up of several processes on a loaded 2-core machine
+TIME_SCALE = 5.0  # sim seconds per wall second of the simulated rig on sim time
+SETTLE_S = 2.0  # learner settle_time_s (the package default): sim seconds on sim time, else wall seconds
+FREQUENCY_HZ = 1.0  # the CPG and estimator frequency of the graphs (the nodes' default)
+FINAL = ("reproduced", "converged", "budget exhausted", "pre-empted", "failed")
+LearnerFactory = Callable[..., subprocess.Popen[bytes]]
+
+
+def executable(install: Path, package: str, name: str) -> Path:
+    path = install / package / "lib" / package / name
+    if not path.is_file():
+        pytest.fail(f"{path} missing: rebuild with `bash scripts/setup_env.sh`")
+    return path
+
+
+class Probe:
+    """The test's own rclpy node: service calls, topic capture, spinning."""
+
+    def __init__(self) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("softarm_learner_test")
+        self.progress: list[dict[str, str]] = []
+        self.node.create_subscription(DiagnosticStatus, f"{NS}/learner/progress", self._on_progress, 100)
+        self.clients: dict[str, object] = {}
+
+    def _on_progress(self, msg: DiagnosticStatus) -> None:
+        self.progress.append({kv.key: kv.value for kv in msg.values} | {"_message": msg.message})
+
+    def spin_until(self, predicate: Callable[[], object], timeout: float, message: str = "") -> object:
+        return helpers.spin_until(self.node, predicate, timeout, message)
+
+    def client(self, srv_type: type, name: str):
+        if name not in self.clients:
+            self.clients[name] = self.node.create_client(srv_type, name)
+        c = self.clients[name]
+        self.spin_until(c.service_is_ready, STARTUP, f"service {name}")
+        return c
+
+    def call_async(self, srv_type: type, name: str, request: object):
+        return self.client(srv_type, name).call_async(request)
+
+    def call(self, srv_type: type, name: str, request: object, timeout: float = 60.0):
+        future = self.call_async(srv_type, name, request)
+        self.spin_until(future.done, timeout, f"response from {name}")
+        return future.result()
+
+    def set_target(self, target: np.ndarray, mode: str = "", timeout: float = 60.0, **fields) -> SetTarget.Response:
+        return self.call(SetTarget, f"{NS}/learner/set_target", target_request(target, mode, **fields), timeout)
+
+    def trigger(self, name: str) -> Trigger.Response:
+        return self.call(Trigger, f"{NS}/learner/{name}", Trigger.Request())
+
+    def progress_of(self, request_id: int) -> list[dict[str, str]]:
+        return [p for p in self.progress if p.get("request") == str(request_id)]
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def target_request(
+    target: np.ndarray, mode: str = "", *, wait: bool = True, max_iterations: int = 0, tolerance: float = 0.0
+) -> SetTarget.Request:
+    ax, ay, az, pyx, pzx = (float(v) for v in target)
+    return SetTarget.Request(
+        amplitude_x=ax,
+        amplitude_y=ay,
+        amplitude_z=az,
+        phase_yx=pyx,
+        phase_zx=pzx,
+        mode=mode,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        wait=wait,
+    )
+
+
+def request_id(message: str) -> int:
+    # "accepted as request #7; ..." → 7
+    return int(message.split("request #", 1)[1].split(";")[0].split()[0])
+
+
+def held_out(workspace: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """The first ``n`` held-out targets of the trained policy's workspace."""
+    return workspace["features"][workspace["test"][:n]]
+
+
 BACKENDS = ("sim", "rig", "twin")  # twin: sim_node with fidelity twin (the MuJoCo physics twin)
 JOINTS = ["tendon_1", "tendon_2", "tendon_3"]
-SETTLE_S = 2.0  # learner settle_time_s, here wall seconds (the package default)
 MAX_MEAN_ERROR = 0.15  # the criterion of the simulator-only test in test_learner_node.py
 # The emulated servos lag the goal by 20 ms (first order) and the emulated tracker adds 0.3 mm of
 # white noise (the realistic preset's noise, softarm_sim/fidelity.py), so the rig is not the ideal

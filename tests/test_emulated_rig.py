@@ -4,7 +4,7 @@ The rig back end is pcc_rig_emulator (Dynamixel + trakSTAR emulators on ptys wit
 between them, 20 ms servo lag, 0.3 mm tracker noise) under the real tracker_node and motor_node,
 each its own process, in real time. The sim back end is sim_node alone. Above either run the
 same cpg_node, estimator_node and learner_node command lines (tests/graph_support.py), with the
-policy that test_learner_node.py's fixture trains (``softarm-experiment --quick --epochs 2``).
+policy that tests/conftest.py's fixture trains (``softarm-experiment --quick --epochs 2``).
 """
 
 from __future__ import annotations
@@ -20,18 +20,16 @@ from graph_support import (
     BACKENDS,
     DRIVER_DIAGNOSTICS,
     TWIN_STATIC_TOL,
+    Probe,
     check_static_pose,
     config,
     driver_diagnostics,
+    held_out,
     motor_limits_fit_the_cpg,
     reproduce_targets,
     start_backend,
     start_upper_graph,
 )
-
-# Fixtures shared with the simulator-only learner tests (module-scoped: one training per module);
-# the test's parameters of the same names are these fixtures (hence the F811 waivers).
-from test_learner_node import Probe, held_out, probe, trained, workspace  # noqa: F401
 
 import helpers
 from softarm_drivers.emulators.pcc_rig import node_parameters, tendon_map_from
@@ -73,10 +71,10 @@ def test_the_same_graph_reproduces_held_out_targets(
     backend: str,
     process_manager: helpers.ProcessManager,
     install_dir: Path,
-    env: dict[str, str],  # noqa: F811
-    probe: Probe,  # noqa: F811
-    trained: Path,  # noqa: F811
-    workspace: dict[str, np.ndarray],  # noqa: F811
+    env: dict[str, str],
+    probe: Probe,
+    trained: Path,
+    workspace: dict[str, np.ndarray],
     tmp_path: Path,
 ) -> None:
     start = time.monotonic()

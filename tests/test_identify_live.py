@@ -71,7 +71,7 @@ def sim_node(install: Path, **params: Any) -> list[str]:
 
 
 def live(install: Path, out: Path, *args: str) -> list[str]:
-    return [exe(install, "softarm_learner", "softarm-identify"), "live", "--out", str(out), *args]
+    return [exe(install, "softarm_sim", "softarm-identify"), "live", "--out", str(out), *args]
 
 
 def finish(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes], timeout: float) -> tuple[int, str]:

@@ -1,284 +1,46 @@
 """learner_node in the running node graph on the simulated rig, seen only through ROS.
 
-One graph per module, each node its own process from ros_ws/install: sim_node owns simulated
-time (publish_clock, time_scale 5), cpg_node, estimator_node and learner_node run on
-use_sim_time, so every settle wait runs several times faster than real time. The policy is
-trained once per module by ``softarm-experiment --quick --epochs 2`` (~20 s, generalisation
-error ~0.03). Learner processes: one shared by the reproduce, refusal, progress and
-pre-emption tests, one for learning and saving, one started without a policy.
+One graph per module (tests/conftest.py's ``graph``), each node its own process from
+ros_ws/install: sim_node owns simulated time (publish_clock, time_scale 5), cpg_node,
+estimator_node and learner_node run on use_sim_time, so every settle wait runs several times
+faster than real time. The policy is trained once per session by ``softarm-experiment --quick
+--epochs 2`` (generalisation error ~0.03). Learner processes: one shared by the reproduce,
+refusal, progress and pre-emption tests, one for learning and saving, one started without a
+policy.
 """
 
 from __future__ import annotations
 
 import math
 import shutil
-import subprocess
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from graph_support import (
+    FINAL,
+    FREQUENCY_HZ,
+    NS,
+    SETTLE_S,
+    LearnerFactory,
+    Probe,
+    held_out,
+    request_id,
+    target_request,
+)
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 
 import helpers
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_interfaces.srv import SetTarget
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
 from softarm_sim.plant import ExactPlant
 
 pytestmark = pytest.mark.graph
-
-try:
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticStatus
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-    from std_srvs.srv import Trigger
-
-    from softarm_interfaces.srv import SetTarget
-except ImportError as exc:  # not a skip: these tests must run wherever the workspace is built
-    pytest.fail(
-        f"{exc}: build and source the workspace (bash scripts/setup_env.sh, then "
-        "source .venv/bin/activate && source ros_ws/install/setup.bash)",
-        pytrace=False,
-    )
-
-NS = "/softarm"
-STARTUP = 30.0  # s, generous: rclpy start-up of several processes on a loaded 2-core machine
-TIME_SCALE = 5.0
-SETTLE_S = 2.0  # learner settle_time_s (sim seconds)
-FREQUENCY_HZ = 1.0  # the CPG and estimator frequency of this graph (the nodes' default)
-FINAL = ("reproduced", "converged", "budget exhausted", "pre-empted", "failed")
-
-
-def executable(install: Path, package: str, name: str) -> Path:
-    path = install / package / "lib" / package / name
-    if not path.is_file():
-        pytest.fail(f"{path} missing: rebuild with `bash scripts/setup_env.sh`")
-    return path
-
-
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: dict[str, str]) -> Path:
-    """A policy from the batch experiment (the console script), with its workspace."""
-    out = tmp_path_factory.mktemp("experiment")
-    cmd = [
-        str(executable(install_dir, "softarm_learner", "softarm-experiment")),
-        "--quick",
-        "--epochs",
-        "2",
-        "--out",
-        str(out),
-        "--no-plots",
-        "--no-progress",
-        "--seed",
-        "3",
-    ]
-    run = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=240)
-    assert run.returncode == 0, run.stdout + run.stderr
-    return out
-
-
-@pytest.fixture(scope="module")
-def workspace(trained: Path) -> dict[str, np.ndarray]:
-    with np.load(trained / "workspace.npz") as ws:
-        return {k: ws[k] for k in ws.files}
-
-
-@pytest.fixture(scope="module")
-def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[helpers.ProcessManager]:
-    manager = helpers.ProcessManager(tmp_path_factory.mktemp("logs"))
-    yield manager
-    manager.stop_all()
-
-
-class Probe:
-    """The test's own rclpy node: service calls, topic capture, spinning."""
-
-    def __init__(self) -> None:
-        rclpy.init()
-        self.node = rclpy.create_node("softarm_learner_test")
-        self.progress: list[dict[str, str]] = []
-        self.node.create_subscription(DiagnosticStatus, f"{NS}/learner/progress", self._on_progress, 100)
-        self.clients: dict[str, object] = {}
-
-    def _on_progress(self, msg: DiagnosticStatus) -> None:
-        self.progress.append({kv.key: kv.value for kv in msg.values} | {"_message": msg.message})
-
-    def spin_until(self, predicate: Callable[[], object], timeout: float, message: str = "") -> object:
-        return helpers.spin_until(self.node, predicate, timeout, message)
-
-    def client(self, srv_type: type, name: str):
-        if name not in self.clients:
-            self.clients[name] = self.node.create_client(srv_type, name)
-        c = self.clients[name]
-        self.spin_until(c.service_is_ready, STARTUP, f"service {name}")
-        return c
-
-    def call_async(self, srv_type: type, name: str, request: object):
-        return self.client(srv_type, name).call_async(request)
-
-    def call(self, srv_type: type, name: str, request: object, timeout: float = 60.0):
-        future = self.call_async(srv_type, name, request)
-        self.spin_until(future.done, timeout, f"response from {name}")
-        return future.result()
-
-    def set_target(self, target: np.ndarray, mode: str = "", timeout: float = 60.0, **fields) -> SetTarget.Response:
-        return self.call(SetTarget, f"{NS}/learner/set_target", target_request(target, mode, **fields), timeout)
-
-    def trigger(self, name: str) -> Trigger.Response:
-        return self.call(Trigger, f"{NS}/learner/{name}", Trigger.Request())
-
-    def progress_of(self, request_id: int) -> list[dict[str, str]]:
-        return [p for p in self.progress if p.get("request") == str(request_id)]
-
-    def close(self) -> None:
-        self.node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def target_request(
-    target: np.ndarray, mode: str = "", *, wait: bool = True, max_iterations: int = 0, tolerance: float = 0.0
-) -> SetTarget.Request:
-    ax, ay, az, pyx, pzx = (float(v) for v in target)
-    return SetTarget.Request(
-        amplitude_x=ax,
-        amplitude_y=ay,
-        amplitude_z=az,
-        phase_yx=pyx,
-        phase_zx=pzx,
-        mode=mode,
-        max_iterations=max_iterations,
-        tolerance=tolerance,
-        wait=wait,
-    )
-
-
-def request_id(message: str) -> int:
-    # "accepted as request #7; ..." → 7
-    return int(message.split("request #", 1)[1].split(";")[0].split()[0])
-
-
-@pytest.fixture(scope="module")
-def probe() -> Iterator[Probe]:
-    if rclpy.ok():
-        pytest.fail("rclpy is already initialised: a previous test did not shut it down")
-    p = Probe()
-    yield p
-    p.close()
-
-
-@pytest.fixture(scope="module")
-def graph(procs: helpers.ProcessManager, install_dir: Path, env: dict[str, str], probe: Probe) -> None:
-    """sim + cpg + estimator on sim time; returns once CPG commands move the simulated arm."""
-    sim_args = ["-p", "publish_clock:=true", "-p", f"time_scale:={TIME_SCALE}"]
-    procs.start([str(executable(install_dir, "softarm_sim", "sim_node")), "--ros-args", *sim_args], env)
-    procs.start(
-        [str(executable(install_dir, "softarm_cpg", "cpg_node")), "--ros-args", "-p", "use_sim_time:=true"], env
-    )
-    procs.start(
-        [
-            str(executable(install_dir, "softarm_estimator", "estimator_node")),
-            "--ros-args",
-            "-p",
-            "use_sim_time:=true",
-            "-p",
-            "publish_rate_hz:=20.0",
-        ],
-        env,
-    )
-    # A volatile message is lost until the CPG's subscription has matched, so wait for it; then
-    # check that the commands of a test action really reach the arm (tendons leave zero).
-    pub = probe.node.create_publisher(Float64MultiArray, f"{NS}/cpg/params", 10)
-    tendons: list[float] = []
-    sub = probe.node.create_subscription(
-        JointState, f"{NS}/joint_states", lambda m: tendons.append(max(m.position, default=0.0)), 10
-    )
-    probe.spin_until(lambda: pub.get_subscription_count() > 0, STARTUP, "cpg_node subscribing to cpg/params")
-    msg = Float64MultiArray(data=[0.01, 0.01, 0.01, math.radians(120), math.radians(240)])
-    msg.layout.dim = [MultiArrayDimension(label="A1,A2,A3,phi21,phi31", size=5, stride=5)]
-    pub.publish(msg)
-    probe.spin_until(lambda: tendons and tendons[-1] > 1e-3, STARTUP, "the arm moving under CPG commands")
-    probe.node.destroy_subscription(sub)
-    probe.node.destroy_publisher(pub)
-
-
-LearnerFactory = Callable[..., object]
-
-
-@pytest.fixture(scope="module")
-def start_learner(procs: helpers.ProcessManager, install_dir: Path, env: dict[str, str]) -> LearnerFactory:
-    """Start a learner_node with the package's YAML plus overrides; returns the Popen."""
-    yaml = install_dir / "softarm_learner" / "share" / "softarm_learner" / "config" / "learner.yaml"
-    assert yaml.is_file()
-
-    def start(**params: object):
-        args = [
-            "--ros-args",
-            "--params-file",
-            str(yaml),
-            "-p",
-            "use_sim_time:=true",
-            "-p",
-            "seed:=1",
-            "-p",
-            f"settle_time_s:={SETTLE_S}",
-        ]
-        for k, v in params.items():
-            args += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
-        proc = procs.start([str(executable(install_dir, "softarm_learner", "learner_node")), *args], env)
-        helpers.wait_for(
-            lambda: "learner_node ready" in procs.output(proc) or proc.poll() is not None,
-            STARTUP,
-            message=lambda: "learner_node start-up:\n" + procs.output(proc),
-        )
-        assert proc.poll() is None, procs.output(proc)
-        return proc
-
-    return start
-
-
-@pytest.fixture(scope="class")
-def learner(
-    graph: None,
-    start_learner: LearnerFactory,
-    procs: helpers.ProcessManager,
-    trained: Path,
-    tmp_path_factory: pytest.TempPathFactory,
-    probe: Probe,
-) -> Iterator[object]:
-    """The shared learner on the trained policy (its saves go to a scratch file); stopped after
-    its class, because two learners would fight over cpg/params."""
-    scratch = tmp_path_factory.mktemp("shared") / "policy.npz"
-    proc = start_learner(policy_file=trained / "policy.npz", save_file=scratch)
-    yield proc
-    procs.stop(proc)
-
-
-@pytest.fixture
-def own_learner(
-    graph: None, start_learner: LearnerFactory, procs: helpers.ProcessManager, probe: Probe
-) -> Iterator[LearnerFactory]:
-    """start_learner for one test; what it started is stopped at the end of the test."""
-    started = []
-
-    def start(**params: object):
-        started.append(start_learner(**params))
-        return started[-1]
-
-    probe.progress.clear()
-    yield start
-    for proc in started:
-        code = procs.stop(proc)
-        tail = "\n".join(procs.output(proc).splitlines()[-40:])
-        print(f"--- learner_node (pid {proc.pid}, exit {code}) ---\n{tail}")  # shown when the test failed
-
-
-def held_out(workspace: dict[str, np.ndarray], n: int) -> np.ndarray:
-    return workspace["features"][workspace["test"][:n]]
 
 
 # ================================================================== the shared learner

@@ -1,8 +1,8 @@
 """learner_node under attack on the simulated rig (issue 10): a burst of clients, corrupt policy
 files, a CPG that is killed, restarted or not connected to the arm.
 
-Its own graph (sim_node on sim time, cpg_node, estimator_node, as in test_learner_node.py), because
-these tests kill and restart cpg_node. The policy and the probe come from test_learner_node.py.
+Its own graph (sim_node on sim time, cpg_node, estimator_node, as conftest's ``graph``), because
+these tests kill and restart cpg_node. The policy, the probe and the learners come from tests/conftest.py.
 """
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import test_learner_node as tln
-from test_learner_node import NS, STARTUP, TIME_SCALE, LearnerFactory, Probe, executable, held_out, target_request
+from graph_support import NS, STARTUP, TIME_SCALE, LearnerFactory, Probe, executable, held_out, target_request
 
 import helpers
 
@@ -28,11 +27,8 @@ try:
 except ImportError as exc:
     pytest.fail(f"{exc}: build and source the workspace", pytrace=False)
 
-
-# The shared fixtures of test_learner_node.py (a policy trained once per module, processes, probe).
-# own_learner depends on a fixture named graph: this module's (the restartable CPG) stands in for it.
-trained, workspace, procs, probe, start_learner = tln.trained, tln.workspace, tln.procs, tln.probe, tln.start_learner
-own_learner = tln.own_learner
+# conftest's own_learner depends on a fixture named graph: this module's (the restartable CPG) stands
+# in for it.
 
 
 class Graph:

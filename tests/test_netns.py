@@ -28,10 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from graph_support import RIG_LAG_S, predicted_errors, start_backend, start_upper_graph
-
-# The trained policy and its workspace (module-scoped fixtures; hence the F811 waivers).
-from test_learner_node import held_out, trained, workspace  # noqa: F401
+from graph_support import RIG_LAG_S, held_out, predicted_errors, start_backend, start_upper_graph
 
 import helpers
 from softarm_learner.policy import Policy
@@ -192,8 +189,8 @@ def test_set_target_across_two_network_namespaces(
     process_manager: helpers.ProcessManager,
     install_dir: Path,
     env: dict[str, str],
-    trained: Path,  # noqa: F811
-    workspace: dict[str, np.ndarray],  # noqa: F811
+    trained: Path,
+    workspace: dict[str, np.ndarray],
     tmp_path: Path,
 ) -> None:
     graph_env = subnet_env(env)

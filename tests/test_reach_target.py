@@ -1,7 +1,7 @@
 """learner/reach_target (softarm_interfaces/action/ReachTarget) on the running simulated rig, seen
 through rclpy's ActionClient (issue 9, items 1 and 6).
 
-The graph, the trained policy, the probe and the shared learner process are test_learner_node.py's
+The graph, the trained policy, the probe and the shared learner process are tests/conftest.py's
 (sim_node owning sim time at time scale 5, cpg_node, estimator_node, learner_node on use_sim_time).
 Checked: feedback once per measured iteration with consistent fields, cancel (the goal ends
 CANCELED on the best action, and cpg_node holds it), a new goal aborts the running one, bad goals
@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-import test_learner_node as tln
-from test_learner_node import NS, STARTUP, Probe, held_out, target_request
+from graph_support import NS, STARTUP, Probe, held_out, target_request
 
 import helpers
 from softarm_core.layout import ArmLayout
@@ -40,10 +39,6 @@ except ImportError as exc:  # not a skip: these tests must run wherever the work
         "source .venv/bin/activate && source ros_ws/install/setup.bash)",
         pytrace=False,
     )
-
-# test_learner_node.py's fixtures: the policy trained once per module, processes, probe, graph, learner.
-trained, workspace, procs, probe = tln.trained, tln.workspace, tln.procs, tln.probe
-graph, start_learner, learner = tln.graph, tln.start_learner, tln.learner
 
 ACTION = f"{NS}/learner/reach_target"
 RESULT_TIMEOUT = 90.0  # s wall: a few iterations of ~1 s wall each on a loaded 2-core machine
@@ -143,7 +138,7 @@ def same_action(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 class TestReachTarget:
-    """All on the one shared learner process (test_learner_node's ``learner`` fixture)."""
+    """All on the one shared learner process (conftest's ``learner`` fixture)."""
 
     def test_feedback_once_per_iteration_and_diagnostics(
         self, learner, probe: Probe, client: ActionClient, workspace: dict[str, np.ndarray]

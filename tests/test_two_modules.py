@@ -30,19 +30,20 @@ import numpy as np
 import pytest
 from graph_support import (
     MAX_MEAN_ERROR,
+    NS,
     RIG_LAG_S,
+    STARTUP,
+    Probe,
     assert_one_back_end,
     check_static_pose,
     config,
+    executable,
     predicted_errors,
     reproduce_targets,
     start_backend,
     start_upper_graph,
 )
 from sensor_msgs.msg import JointState
-
-# The probe fixture (module-scoped, one rclpy node for every test here) and its helpers.
-from test_learner_node import NS, STARTUP, Probe, executable, probe  # noqa: F401
 
 import helpers
 from softarm_core.layout import ArmLayout
@@ -73,7 +74,7 @@ STATIC_X = (0.03, 0.004, 0.015, 0.008, 0.025, 0.002)
 
 def run_experiment(install: Path, env: dict[str, str], out: Path, *args: str) -> Path:
     cmd = [
-        str(executable(install, "softarm_learner", "softarm-experiment")),
+        str(executable(install, "softarm_experiment", "softarm-experiment")),
         "--quick",
         "--out",
         str(out),
@@ -167,7 +168,7 @@ def wait_exit(procs: helpers.ProcessManager, proc: subprocess.Popen[bytes]) -> t
     return proc.returncode, procs.output(proc)
 
 
-def joint_names(probe: Probe) -> list[str]:  # noqa: F811
+def joint_names(probe: Probe) -> list[str]:
     """The names of the next joint_states message."""
     got: list[list[str]] = []
     sub = probe.node.create_subscription(JointState, f"{NS}/joint_states", lambda m: got.append(list(m.name)), 10)
@@ -190,9 +191,9 @@ def sim_graph(
     tmp_path_factory: pytest.TempPathFactory,
     install_dir: Path,
     env: dict[str, str],
-    probe: Probe,  # noqa: F811
+    probe: Probe,
     policy_file: Path,
-) -> Iterator[tuple[helpers.ProcessManager, object]]:  # noqa: F811
+) -> Iterator[tuple[helpers.ProcessManager, object]]:
     """sim_node (publish_clock, time scale 5) + cpg + estimator + learner on sim time, every sized
     node with modules:=2; yields the process manager and the learner once it is ready. Stopped
     after its class: the emulated rig must be the only owner of joint_states later."""
@@ -250,14 +251,14 @@ def sim_graph(
 
 
 class TestSimulatedTwoModuleRig:
-    def test_sim_node_publishes_six_tendons(self, sim_graph, probe: Probe) -> None:  # noqa: F811
+    def test_sim_node_publishes_six_tendons(self, sim_graph, probe: Probe) -> None:
         assert joint_names(probe) == LAYOUT.joint_names == [f"tendon_{j}" for j in range(1, 7)]
 
     def test_reproduce_held_out_targets(
         self,
         sim_graph,
-        probe: Probe,  # noqa: F811
-        policy_file: Path,  # noqa: F811
+        probe: Probe,
+        policy_file: Path,
         targets: np.ndarray,
     ) -> None:
         procs, learner = sim_graph
@@ -290,7 +291,7 @@ class TestSimulatedTwoModuleRig:
     def test_learn_request_explores_all_eleven_components(
         self,
         sim_graph,
-        probe: Probe,  # noqa: F811
+        probe: Probe,
         policy_file: Path,
         targets: np.ndarray,
     ) -> None:
@@ -316,7 +317,7 @@ def test_emulated_six_motor_rig_reproduces_a_target(
     process_manager: helpers.ProcessManager,
     install_dir: Path,
     env: dict[str, str],
-    probe: Probe,  # noqa: F811
+    probe: Probe,
     policy_file: Path,
     targets: np.ndarray,
     tmp_path: Path,
@@ -345,7 +346,7 @@ def test_learner_refuses_a_policy_of_another_layout(
     process_manager: helpers.ProcessManager,
     install_dir: Path,
     env: dict[str, str],
-    probe: Probe,  # noqa: F811
+    probe: Probe,
     one_module_policy: Path,
     request: pytest.FixtureRequest,
 ) -> None:
