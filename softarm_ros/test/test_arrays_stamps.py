@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 from builtin_interfaces.msg import Time as TimeMsg
+from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from softarm_ros.arrays import array_labels, labelled_array, named_array
-from softarm_ros.stamps import nanoseconds_to_stamp, seconds_to_stamp, stamp_to_nanoseconds, stamp_to_seconds
+from softarm_ros.stamps import (
+    nanoseconds_to_seconds,
+    nanoseconds_to_stamp,
+    seconds_to_nanoseconds,
+    seconds_to_stamp,
+    stamp_to_nanoseconds,
+    stamp_to_seconds,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -34,6 +44,20 @@ def test_stamps() -> None:
     s = seconds_to_stamp(0.0100000004)  # rounded, not truncated
     assert (s.sec, s.nanosec) == (0, 10_000_000)
     assert stamp_to_nanoseconds(nanoseconds_to_stamp(0)) == 0
+    assert seconds_to_nanoseconds(0.0100000004) == 10_000_000
+    assert nanoseconds_to_seconds(1_500_000_000) == 1.5
+
+
+def test_a_stamp_reads_as_rclpy_reads_it_and_from_any_message_with_the_fields() -> None:
+    # A wall-clock stamp, where sec + nanosec * 1e-9 is off in the last bit.
+    stamp = TimeMsg(sec=1_734_800_000, nanosec=123_456_789)
+    assert stamp_to_nanoseconds(stamp) == Time.from_msg(stamp).nanoseconds
+    assert stamp_to_seconds(stamp) == Time.from_msg(stamp).nanoseconds * 1e-9
+    assert stamp_to_seconds(stamp) != stamp.sec + stamp.nanosec * 1e-9
+    bag_message_stamp = SimpleNamespace(sec=stamp.sec, nanosec=stamp.nanosec)  # a rosbags dataclass
+    assert stamp_to_seconds(bag_message_stamp) == stamp_to_seconds(stamp)
+    with pytest.raises(ValueError):
+        nanoseconds_to_stamp(-1)
 
 
 def test_named_array_keeps_the_labelled_form_and_names_each_component() -> None:
