@@ -27,6 +27,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_ros.contract import CPG_PARAMS, JOINT_STATES, MARKERS, STREAM_QOS, TOPIC_QOS, TRACKER_POSE
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node
 from softarm_ros.params import Param, ParameterError, accept_integers_for_doubles, declare_parameters, watch_parameters
@@ -92,11 +93,11 @@ class MarkerNode(Node):
         self._ideal: np.ndarray | None = None
         self._params_stamp = None
         self._shown: set[str] = set()
-        self._pub = self.create_publisher(MarkerArray, "markers", 10)
+        self._pub = self.create_publisher(MarkerArray, MARKERS, TOPIC_QOS)
         self._subs = [
-            self.create_subscription(JointState, "joint_states", self._on_joints, 10),
-            self.create_subscription(PoseStamped, "tracker/pose", self._on_pose, 100),
-            self.create_subscription(Float64MultiArray, "cpg/params", self._on_params, 10),
+            self.create_subscription(JointState, JOINT_STATES, self._on_joints, TOPIC_QOS),
+            self.create_subscription(PoseStamped, TRACKER_POSE, self._on_pose, STREAM_QOS),
+            self.create_subscription(Float64MultiArray, CPG_PARAMS, self._on_params, TOPIC_QOS),
         ]
         self._timer = self.create_timer(
             1.0 / v["publish_rate_hz"], self._publish, clock=Clock(clock_type=ClockType.STEADY_TIME)

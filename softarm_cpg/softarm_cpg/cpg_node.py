@@ -22,7 +22,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from softarm_core.layout import ArmLayout
-from softarm_ros.contract import amplitude_params, phase_params
+from softarm_ros.contract import CPG_COMMAND, CPG_PARAMS, CPG_RESET, TOPIC_QOS, amplitude_params, phase_params
 from softarm_ros.node import run_node
 from softarm_ros.params import (
     Param,
@@ -31,6 +31,7 @@ from softarm_ros.params import (
     declare_parameters,
     watch_parameters,
 )
+from softarm_ros.stamps import nanoseconds_to_seconds
 
 from .network import CPGConfig, CPGNetwork, validate_actions
 
@@ -100,9 +101,9 @@ class CPGNode(Node):
 
         accept_integers_for_doubles(self)
         watch_parameters(self, list(self._values), self._check, self._apply_parameters)
-        self._pub = self.create_publisher(JointState, "cpg/command", 10)
-        self._sub = self.create_subscription(Float64MultiArray, "cpg/params", self._on_params, 10)
-        self._reset_srv = self.create_service(Trigger, "cpg/reset", self._on_reset)
+        self._pub = self.create_publisher(JointState, CPG_COMMAND, TOPIC_QOS)
+        self._sub = self.create_subscription(Float64MultiArray, CPG_PARAMS, self._on_params, TOPIC_QOS)
+        self._reset_srv = self.create_service(Trigger, CPG_RESET, self._on_reset)
         self._timer = self.create_timer(self._period, self._tick)
         self.get_logger().info(
             f"cpg_node: {self._layout.n_tendons} oscillators ({self._layout.describe()}), integrating at "
@@ -174,7 +175,7 @@ class CPGNode(Node):
         if self._last_tick is None:
             x, dx = self._network.outputs()
         else:
-            dt = (now - self._last_tick).nanoseconds * 1e-9
+            dt = nanoseconds_to_seconds((now - self._last_tick).nanoseconds)
             if dt <= 0.0:
                 if dt < 0.0:
                     self.get_logger().warning(f"clock went back {-dt:.3f} s: restarting the tick timing")

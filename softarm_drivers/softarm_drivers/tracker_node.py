@@ -22,6 +22,7 @@ from rclpy.node import Node
 from softarm_core.frames import Transform, from_wxyz
 from softarm_drivers import trakstar_protocol as tp
 from softarm_drivers.trakstar import TrakstarConfig, TrakstarReader
+from softarm_ros.contract import DIAGNOSTICS, TOPIC_QOS, TRACKER_POSE
 from softarm_ros.diagnostics import ERROR, OK, WARN, diagnostics
 from softarm_ros.node import run_node
 from softarm_ros.params import (
@@ -108,8 +109,8 @@ class TrackerNode(Node):
             raise ParameterError(str(e)) from e
         self._frame_id = v["frame_id"]
         self._transform = _transform(v)
-        self._pub = self.create_publisher(PoseStamped, "tracker/pose", 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._pub = self.create_publisher(PoseStamped, TRACKER_POSE, TOPIC_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, TOPIC_QOS)
         self._queue: collections.deque = collections.deque(maxlen=1000)
         self._queue_lock = threading.Lock()
         self._wake = self.create_guard_condition(self._publish_queued)

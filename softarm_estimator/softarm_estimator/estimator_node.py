@@ -26,6 +26,14 @@ from std_srvs.srv import Trigger
 
 from softarm_core.features import FEATURE_NAMES
 from softarm_ros.arrays import named_array
+from softarm_ros.contract import (
+    ESTIMATOR_FEATURES,
+    ESTIMATOR_FEATURES_NAMED,
+    ESTIMATOR_RESET,
+    SENSOR_QOS,
+    TOPIC_QOS,
+    TRACKER_POSE,
+)
 from softarm_ros.node import run_node
 from softarm_ros.params import (
     Param,
@@ -45,9 +53,6 @@ from .lockin import LockInEstimator
 FEATURES_NAMES = (*FEATURE_NAMES, "settledness", "stamp")
 FEATURES_LABEL = ",".join(FEATURES_NAMES)
 METHODS = ("lockin", "adaptive")
-# Poses queued for the estimator (the publisher's depth is 10): a deep subscriber queue keeps a
-# CPU-starved estimator (e.g. sim time at 10x on a busy machine) from silently losing samples.
-POSE_QUEUE_DEPTH = 500
 # Changing any of these rebuilds the estimator (what it learned no longer applies).
 REBUILD_PARAMS = ("method", "frequency_hz", "lockin_periods")
 
@@ -83,10 +88,11 @@ class EstimatorNode(Node):
         self._warned_frames: set[str] = set()
         accept_integers_for_doubles(self)
         watch_parameters(self, list(self._values), self._check, self._apply_parameters)
-        self._pub = self.create_publisher(Float64MultiArray, "estimator/features", 10)
-        self._named_pub = self.create_publisher(DiagnosticArray, "estimator/features_named", 10)
-        self._sub = self.create_subscription(PoseStamped, "tracker/pose", self._on_pose, POSE_QUEUE_DEPTH)
-        self._reset_srv = self.create_service(Trigger, "estimator/reset", self._on_reset)
+        self._pub = self.create_publisher(Float64MultiArray, ESTIMATOR_FEATURES, TOPIC_QOS)
+        self._named_pub = self.create_publisher(DiagnosticArray, ESTIMATOR_FEATURES_NAMED, TOPIC_QOS)
+        # A deep queue keeps a CPU-starved estimator (sim time at 10x on a busy machine) from losing poses.
+        self._sub = self.create_subscription(PoseStamped, TRACKER_POSE, self._on_pose, SENSOR_QOS)
+        self._reset_srv = self.create_service(Trigger, ESTIMATOR_RESET, self._on_reset)
         v = self._values
         self.get_logger().info(
             f"estimator_node: {v['method']} at {v['frequency_hz']:g} Hz"

@@ -37,8 +37,9 @@ from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 
 from softarm_core.layout import ArmLayout
+from softarm_ros.contract import CPG_COMMAND, STREAM_QOS, TOPIC_QOS, TRACKER_POSE
 from softarm_ros.node import run_node
-from softarm_ros.stamps import seconds_to_stamp, stamp_to_seconds
+from softarm_ros.stamps import nanoseconds_to_seconds, seconds_to_stamp, stamp_to_seconds
 
 from .identify import ExcitationDesign, IdentifyError, Recording, excitation, recording_from_messages
 
@@ -101,8 +102,8 @@ class ExcitationPlayer(Node):
         self._last_stamp = -math.inf
         self._tau = -math.inf
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._pub = self.create_publisher(JointState, "cpg/command", 10)
-        self._sub = self.create_subscription(PoseStamped, "tracker/pose", self._on_pose, 100)
+        self._pub = self.create_publisher(JointState, CPG_COMMAND, TOPIC_QOS)
+        self._sub = self.create_subscription(PoseStamped, TRACKER_POSE, self._on_pose, STREAM_QOS)
         self._tick_timer: Timer | None = None
         self._started = time.monotonic()
         self._ready_since: float | None = None
@@ -118,6 +119,9 @@ class ExcitationPlayer(Node):
             f"({'sim' if self._sim_time else 'system'} clock), recording {self._sub.topic_name}; "
             f"waiting up to {config.wait_s:g} s for the graph"
         )
+
+    def _clock_s(self) -> float:
+        return nanoseconds_to_seconds(self.get_clock().now().nanoseconds)
 
     # -- the graph ------------------------------------------------------------------------------
     def _other_publishers(self) -> list[str]:
@@ -189,7 +193,7 @@ class ExcitationPlayer(Node):
             return
         if now - self._ready_since < GRACE_S:
             return
-        self._t0 = self.get_clock().now().nanoseconds * 1e-9 + SETTLE_S
+        self._t0 = self._clock_s() + SETTLE_S
         self._clock_seen = (now, self.get_clock().now().nanoseconds)
         self._pose_seen = (now, len(self.poses))
         self._last_progress = now
@@ -205,7 +209,9 @@ class ExcitationPlayer(Node):
         if clock_ns != self._clock_seen[1]:
             self._clock_seen = (now, clock_ns)
         elif now - self._clock_seen[0] > wait:
-            raise IdentifyError(f"the clock stopped at {clock_ns * 1e-9:.2f} s for {wait:g} s (sim_node gone?)")
+            raise IdentifyError(
+                f"the clock stopped at {nanoseconds_to_seconds(clock_ns):.2f} s for {wait:g} s (sim_node gone?)"
+            )
         if len(self.poses) != self._pose_seen[1]:
             self._pose_seen = (now, len(self.poses))
         elif now - self._pose_seen[0] > wait:
@@ -220,7 +226,7 @@ class ExcitationPlayer(Node):
     def _tick(self) -> None:
         if self.finished or self.error or self._t0 is None:
             return
-        stamp = self.get_clock().now().nanoseconds * 1e-9 + self._lead
+        stamp = self._clock_s() + self._lead
         if stamp <= self._last_stamp:  # stamps must not go back (sim_node's command track refuses them)
             return
         tau = stamp - self._t0

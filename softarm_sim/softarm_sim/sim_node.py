@@ -44,6 +44,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from softarm_core.plant import TrackerSample
+from softarm_ros.contract import CLOCK, CPG_COMMAND, JOINT_STATES, SIM_RESET, TOPIC_QOS, TRACKER_POSE
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node
 from softarm_ros.params import (
@@ -53,7 +54,13 @@ from softarm_ros.params import (
     declare_parameters,
     watch_parameters,
 )
-from softarm_ros.stamps import nanoseconds_to_stamp, seconds_to_stamp, stamp_to_seconds
+from softarm_ros.stamps import (
+    nanoseconds_to_seconds,
+    nanoseconds_to_stamp,
+    seconds_to_nanoseconds,
+    seconds_to_stamp,
+    stamp_to_seconds,
+)
 
 from .arm import SimulatedArm
 from .calibration import GEOMETRY_PARAMS, LISTS, ArmCalibration, SimModel
@@ -210,7 +217,7 @@ class SimNode(Node):
         self._frame_id: str = v["frame_id"]
         self._limits = (v["min_tendon"], v["max_tendon"])
         self._delay = v["command_delay_s"]
-        self._step_ns = round(v["step_s"] * 1e9)
+        self._step_ns = seconds_to_nanoseconds(v["step_s"])
         self._publish_clock: bool = v["publish_clock"]
         self._sync: bool = v["publish_clock"] and v["sync_to_command"]
         self._sync_timeout = v["sync_timeout_s"]
@@ -241,12 +248,12 @@ class SimNode(Node):
 
         accept_integers_for_doubles(self)
         watch_parameters(self, ["time_scale"], self._check_parameters, self._apply_parameters)
-        self._pose_pub = self.create_publisher(PoseStamped, "tracker/pose", 10)
-        self._joint_pub = self.create_publisher(JointState, "joint_states", 10)
-        self._sub = self.create_subscription(JointState, "cpg/command", self._on_command, 10)
-        self._reset_srv = self.create_service(Trigger, "sim/reset", self._on_reset)
+        self._pose_pub = self.create_publisher(PoseStamped, TRACKER_POSE, TOPIC_QOS)
+        self._joint_pub = self.create_publisher(JointState, JOINT_STATES, TOPIC_QOS)
+        self._sub = self.create_subscription(JointState, CPG_COMMAND, self._on_command, TOPIC_QOS)
+        self._reset_srv = self.create_service(Trigger, SIM_RESET, self._on_reset)
         if self._publish_clock:
-            self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
+            self._clock_pub = self.create_publisher(ClockMsg, CLOCK, TOPIC_QOS)
             self._sim_ns = 0
             self._synced = False
             self._wait_start: float | None = None
@@ -296,14 +303,14 @@ class SimNode(Node):
     def _set_time_scale(self, scale: float) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        self._wall_period = self._step_ns * 1e-9 / scale
+        self._wall_period = nanoseconds_to_seconds(self._step_ns) / scale
         self._next_wall = time.monotonic()
         # A steady-clock timer: the pace is wall time, whatever clock the node itself uses.
         self._timer = self.create_timer(self._wall_period, self._pump, clock=self._steady)
 
     def _now(self) -> float:
         """This node's time, s: sim time when it owns the clock, else the node clock."""
-        return self._sim_ns * 1e-9 if self._publish_clock else self.get_clock().now().nanoseconds * 1e-9
+        return nanoseconds_to_seconds(self._sim_ns if self._publish_clock else self.get_clock().now().nanoseconds)
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
@@ -370,7 +377,7 @@ class SimNode(Node):
                 blocked = True
                 break
             self._sim_ns += self._step_ns
-            self._advance(self._sim_ns * 1e-9)
+            self._advance(nanoseconds_to_seconds(self._sim_ns))
             self._clock_pub.publish(ClockMsg(clock=nanoseconds_to_stamp(self._sim_ns)))
             self._next_wall += self._wall_period
         # Waiting for the CPG, polling at the step rate would only burn CPU the CPG needs:
@@ -386,7 +393,7 @@ class SimNode(Node):
         if not self._sync:
             return True
         latest = self._track.latest_stamp
-        need = (self._sim_ns + self._step_ns) * 1e-9 - self._delay
+        need = nanoseconds_to_seconds(self._sim_ns + self._step_ns) - self._delay
         if not self._synced or (latest is not None and latest >= need - 1e-9):
             self._end_wait(now)
             return True
@@ -414,7 +421,8 @@ class SimNode(Node):
         s = self._stats
         wall = now - s.since
         self.get_logger().info(
-            f"sim time {self._sim_ns * 1e-9:.2f} s: {(self._sim_ns - s.sim_ns) * 1e-9 / wall:.2f}x real time "
+            f"sim time {nanoseconds_to_seconds(self._sim_ns):.2f} s: "
+            f"{nanoseconds_to_seconds(self._sim_ns - s.sim_ns) / wall:.2f}x real time "
             f"over the last {wall:.0f} s (asked {self.get_parameter('time_scale').value:g}x), "
             f"{100 * s.wait_s / wall:.0f} % of it waiting for the CPG, "
             f"{'lock-step' if self._synced or not self._sync else 'free-running'}"
