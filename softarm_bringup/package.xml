@@ -22,14 +22,11 @@
   <exec_depend>softarm_cpg</exec_depend>
   <exec_depend>softarm_estimator</exec_depend>
   <exec_depend>softarm_learner</exec_depend>
-  <exec_depend>softarm_ros</exec_depend>  <!-- marker_node: node main, parameters, JointState parsing -->
+  <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, JointState parsing, names, bags -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>softarm_core</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- rosbags (bag.py, softarm-bag): PyPI only, rosdep uses pip -->
-  <!-- rosbags (bag.py: MCAP writer/reader) is pip-only, no rosdep key:
-       pip install rosbags (requirements.txt in the venv) -->
 
   <test_depend>python3-pytest</test_depend>
 

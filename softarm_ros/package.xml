@@ -3,7 +3,7 @@
 <package format="3">
   <name>softarm_ros</name>
   <version>0.1.0</version>
-  <description>ROS 2 glue shared by every softarm node: the node main, one parameter system, labelled arrays, stamps, JointState parsing, diagnostics.</description>
+  <description>ROS 2 glue shared by every softarm node: the graph's names and QoS, the node main, one parameter system, labelled arrays, stamps, JointState parsing, diagnostics, bags.</description>
   <maintainer email="softarm-dev@example.com">softarm developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -15,6 +15,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>softarm_core</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- bag.py reads and writes rosbag2: PyPI only, rosdep uses pip -->
 
   <test_depend>python3-pytest</test_depend>
 

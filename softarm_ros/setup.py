@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer="softarm developers",
     maintainer_email="softarm-dev@example.com",
-    description="ROS 2 glue shared by every softarm node: the node main, one parameter system, labelled arrays, "
-    "stamps, JointState parsing, diagnostics.",
+    description="ROS 2 glue shared by every softarm node: the graph's names and QoS, the node main, one parameter "
+    "system, labelled arrays, stamps, JointState parsing, diagnostics, bags.",
     license="Apache-2.0",
 )

@@ -18,7 +18,9 @@ import pytest
 
 from helpers import spin_until
 from softarm_bringup import bag_cli
-from softarm_bringup.bag import BagRecorder, _offered_qos, _typestore
+from softarm_bringup.bag import BagRecorder
+from softarm_ros.bag import offered_qos as _offered_qos
+from softarm_ros.bag import typestore as _typestore
 
 pytest.importorskip("rclpy")
 from geometry_msgs.msg import PoseStamped

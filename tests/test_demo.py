@@ -20,9 +20,9 @@ import pytest
 
 import helpers
 from softarm_bringup import bringup, demo
-from softarm_bringup.bag import read_bag
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
+from softarm_ros.bag import read_bag
 
 pytestmark = pytest.mark.graph
 

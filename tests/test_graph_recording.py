@@ -25,11 +25,12 @@ import numpy as np
 import pytest
 
 import helpers
-from softarm_bringup.bag import BagRecorder, match_published, poses_array, read_bag, recompute_features
+from softarm_bringup.bag import BagRecorder, match_published, poses_array, recompute_features
 from softarm_bringup.bringup import NAMESPACE, NODES, RigConfig, graph_missing, node_commands
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_experiment import cli
+from softarm_ros.bag import read_bag
 from softarm_sim.steady import steady_features
 
 pytestmark = pytest.mark.graph

@@ -1,12 +1,12 @@
-"""Recording the node graph without rosbag2: rclpy in, a rosbag2 MCAP directory out (``rosbags``).
+"""Recording the node graph without rosbag2: rclpy in, a rosbag2 MCAP directory out.
 
 The venv has no ``ros2 bag`` (rosbag2 is not on PyPI). :class:`BagRecorder` does what
 ``ros2 bag record -s mcap TOPIC...`` does for a few topics: it subscribes with ``raw=True`` (the
 CDR bytes exactly as they came off the wire, no decode/encode round trip), and writes them with
-``rosbags.rosbag2.Writer`` under the receive time of the recording node's clock, with the
-message definitions and the offered QoS of docs/DESIGN.md §10 (reliable, volatile, keep-last). The result
-is a normal rosbag2 directory (``metadata.yaml`` + ``.mcap``) that ``ros2 bag info/play`` reads
-on a full Jazzy install. :func:`read_bag` reads one back with ``rosbags`` deserialisation.
+:class:`softarm_ros.bag.BagWriter` under the receive time of the recording node's clock, with the
+message definitions and the offered QoS of docs/DESIGN.md §10 (reliable, volatile, keep-last). The
+result is a normal rosbag2 directory (``metadata.yaml`` + ``.mcap``) that ``ros2 bag info/play``
+reads on a full Jazzy install. :func:`softarm_ros.bag.read_bag` reads one back.
 
 The offline helpers at the end recompute the estimator's features from recorded poses and
 match them to what the estimator node published (whose Float64MultiArray has no stamp).
@@ -25,42 +25,18 @@ import numpy as np
 
 from softarm_core.features import wrap_angle
 from softarm_estimator.lockin import LockInEstimator
+from softarm_ros.bag import BagWriter
+from softarm_ros.contract import RECORD_QOS
+from softarm_ros.stamps import stamp_to_seconds
 
 if TYPE_CHECKING:
     from rclpy.node import Node
-
-# Matches every publisher of the graph (docs/DESIGN.md §10); deep, so a busy recorder does not drop samples.
-RECORD_DEPTH = 1000
+    from rclpy.qos import QoSProfile
 
 
 def type_name(msg_type: type) -> str:
     """'geometry_msgs/msg/PoseStamped' for the rclpy class (the rosbag2/ROS 2 interface name)."""
     return f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
-
-
-def _typestore() -> Any:
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_JAZZY)
-
-
-def _offered_qos() -> list[Any]:
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
-    zero = QosTime(0, 0)
-    return [
-        Qos(
-            QosHistory.KEEP_LAST,
-            10,
-            QosReliability.RELIABLE,
-            QosDurability.VOLATILE,
-            zero,
-            zero,
-            QosLiveliness.AUTOMATIC,
-            zero,
-            False,
-        )
-    ]
 
 
 class BagRecorder:
@@ -80,38 +56,21 @@ class BagRecorder:
         topics: Mapping[str, type],
         *,
         on_message: Mapping[str, Callable[[bytes, int], None]] | None = None,
-        depth: int = RECORD_DEPTH,
+        qos: QoSProfile = RECORD_QOS,
     ) -> None:
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
         self._node = node
         self._lock = threading.Lock()  # callbacks (executor thread) vs close() (caller)
-        self._writer = None
         self.path = None if path is None else Path(path)
+        self._writer = None if self.path is None else BagWriter(self.path)
         self.counts: dict[str, int] = {}
         callbacks = dict(on_message or {})
-        qos = QoSProfile(
-            depth=depth,
-            history=HistoryPolicy.KEEP_LAST,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.VOLATILE,
-        )
         self._subs = []
         connections: dict[str, Any] = {}
-        if self.path is not None:
-            from rosbags.rosbag2 import StoragePlugin, Writer
-
-            store, offered = _typestore(), _offered_qos()
-            self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-            self._writer.open()
         for topic, msg_type in topics.items():
             sub = node.create_subscription(msg_type, topic, lambda raw, t=topic: self._on_raw(t, raw), qos, raw=True)
-            name = sub.topic_name
             self.counts[topic] = 0
             if self._writer is not None:
-                connections[topic] = self._writer.add_connection(
-                    name, type_name(msg_type), typestore=store, offered_qos_profiles=offered
-                )
+                connections[topic] = self._writer.add_topic(sub.topic_name, type_name(msg_type))
             self._subs.append(sub)
         self._connections = connections
         self._callbacks = callbacks
@@ -145,41 +104,13 @@ class BagRecorder:
         self.close()
 
 
-def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
-    """{topic: [(bag timestamp ns, deserialised message), ...]} of a rosbag2 directory, in bag order.
-
-    Messages are rosbags dataclasses (fields as in the .msg: ``msg.header.stamp.sec``, ...).
-    """
-    from rosbags.rosbag2 import Reader
-
-    store = _typestore()
-    wanted = None if topics is None else set(topics)
-    out: dict[str, list[tuple[int, Any]]] = {}
-    with Reader(path) as reader:
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for c in conns:
-            out.setdefault(c.topic, [])
-        if not conns:  # rosbags reads every connection for an empty list
-            return out
-        for conn, timestamp, raw in reader.messages(connections=conns):
-            out[conn.topic].append((timestamp, store.deserialize_cdr(raw, conn.msgtype)))
-    return out
-
-
 # ---------------------------------------------------------------- offline analysis of a recording
-
-
-def stamp_seconds(stamp: Any) -> float:
-    """builtin_interfaces/Time (rclpy or rosbags) → float seconds, bit for bit as the estimator node
-    computes it (softarm_ros.stamps: integer nanoseconds × 1e-9; sec + nanosec·1e-9 differs in the
-    last bit for wall-clock stamps, and the published stamps are matched to these exactly)."""
-    return (int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)) * 1e-9
 
 
 def poses_array(messages: Iterable[Any]) -> tuple[np.ndarray, np.ndarray]:
     """PoseStamped messages → (stamps (n,), positions (n, 3))."""
     msgs = list(messages)
-    t = np.array([stamp_seconds(m.header.stamp) for m in msgs], dtype=float)
+    t = np.array([stamp_to_seconds(m.header.stamp) for m in msgs], dtype=float)
     p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in msgs], dtype=float)
     return t, p.reshape(-1, 3)
 

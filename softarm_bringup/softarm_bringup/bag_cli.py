@@ -21,7 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from .bag import poses_array, read_bag, recompute_features
+from softarm_ros.bag import bag_info, read_bag
+from softarm_ros.contract import ESTIMATOR_FEATURES, TRACKER_POSE
+from softarm_ros.stamps import nanoseconds_to_seconds
+
+from .bag import poses_array, recompute_features
 from .description import NAMESPACE
 
 FEATURE_COLUMNS = ("Ax", "Ay", "Az", "phiYX", "phiZX", "settledness")
@@ -43,26 +47,19 @@ def bag_directory(path: Path) -> Path:
 
 
 def bag_summary(path: Path) -> dict[str, Any]:
-    """{topics: [(name, type, count)], start_ns, end_ns, duration_s, messages, storage}."""
-    from rosbags.rosbag2 import Reader
-
+    """{topics: [(name, type, count)], start_ns, end_ns, duration_s, messages}."""
+    directory = bag_directory(path)
     try:
-        with Reader(bag_directory(path)) as reader:
-            counts: dict[tuple[str, str], int] = {}
-            for c in reader.connections:
-                counts[(c.topic, c.msgtype)] = counts.get((c.topic, c.msgtype), 0) + c.msgcount
-            empty = reader.message_count == 0
-            return {
-                "topics": sorted((t, ty, n) for (t, ty), n in counts.items()),
-                "start_ns": None if empty else reader.start_time,
-                "end_ns": None if empty else reader.end_time,
-                "duration_s": 0.0 if empty else reader.duration * 1e-9,
-                "messages": reader.message_count,
-            }
-    except BagError:
-        raise
+        info = bag_info(directory)
     except Exception as exc:  # rosbags raises its own ReaderError and friends
         raise BagError(f"cannot read {path}: {exc}") from exc
+    return {
+        "topics": list(info.topics),
+        "start_ns": info.start_ns,
+        "end_ns": info.end_ns,
+        "duration_s": info.duration_s,
+        "messages": info.messages,
+    }
 
 
 def print_info(path: Path, out: Any = None) -> None:
@@ -72,7 +69,8 @@ def print_info(path: Path, out: Any = None) -> None:
     if s["start_ns"] is None:
         print("messages: 0", file=out)
     else:
-        print(f"duration: {s['duration_s']:.3f} s ({s['start_ns'] * 1e-9:.3f} .. {s['end_ns'] * 1e-9:.3f} s)", file=out)
+        start, end = nanoseconds_to_seconds(s["start_ns"]), nanoseconds_to_seconds(s["end_ns"])
+        print(f"duration: {s['duration_s']:.3f} s ({start:.3f} .. {end:.3f} s)", file=out)
         print(f"messages: {s['messages']}", file=out)
     width = max([len(t) for t, _, _ in s["topics"]] + [5])
     print(f"{'topic':<{width}}  {'count':>7}  type", file=out)
@@ -88,7 +86,7 @@ def published_features(messages: Sequence[tuple[int, Any]]) -> np.ndarray:
         d = [float(v) for v in msg.data]
         if len(d) < 6:
             continue
-        stamp = d[6] if len(d) > 6 and math.isfinite(d[6]) else t_ns * 1e-9
+        stamp = d[6] if len(d) > 6 and math.isfinite(d[6]) else nanoseconds_to_seconds(t_ns)
         rows.append([*d[:6], stamp])
     return np.array(rows, dtype=float).reshape(-1, 7)
 
@@ -168,7 +166,7 @@ def run_features(args: argparse.Namespace, out: Any = None) -> Path | None:
     out = sys.stdout if out is None else out
     directory = bag_directory(args.bag)
     ns = args.namespace.rstrip("/")
-    pose_topic, feature_topic = f"{ns}/tracker/pose", f"{ns}/estimator/features"
+    pose_topic, feature_topic = f"{ns}/{TRACKER_POSE}", f"{ns}/{ESTIMATOR_FEATURES}"
     try:
         data = read_bag(directory, [pose_topic, feature_topic])
     except Exception as exc:

@@ -1,0 +1,140 @@
+"""rosbag2 directories (MCAP or sqlite3) read and written with ``rosbags``: the one bag module.
+
+The venv has no ``ros2 bag`` (rosbag2 is not on PyPI); ``rosbags`` reads and writes the same
+format. Messages come back as rosbags dataclasses with the fields of the .msg
+(``msg.header.stamp.sec``, ...), so :mod:`softarm_ros.stamps` reads their stamps. Reading needs
+no rclpy: the identification reads bags without ROS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .stamps import nanoseconds_to_seconds
+
+WRITER_VERSION = 9  # the rosbag2 metadata version Jazzy writes
+
+
+def typestore() -> Any:
+    """The rosbags type store of the Jazzy message definitions."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def offered_qos() -> list[Any]:
+    """The offered QoS a bag records per connection: what every publisher of the graph offers
+    (contract.TOPIC_QOS: reliable, volatile, keep-last), so ``ros2 bag play`` replays with it."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    from .contract import TOPIC_QOS  # rclpy: only writing needs it, reading runs without ROS
+
+    zero = QosTime(0, 0)
+    return [
+        Qos(
+            QosHistory.KEEP_LAST,
+            TOPIC_QOS.depth,
+            QosReliability.RELIABLE,
+            QosDurability.VOLATILE,
+            zero,
+            zero,
+            QosLiveliness.AUTOMATIC,
+            zero,
+            False,
+        )
+    ]
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What a bag's metadata says: (topic, type, count) per topic and type, sorted; bag times in ns
+    (None for an empty bag)."""
+
+    topics: tuple[tuple[str, str, int], ...]
+    messages: int
+    start_ns: int | None
+    end_ns: int | None
+    duration_ns: int
+
+    @property
+    def duration_s(self) -> float:
+        return nanoseconds_to_seconds(self.duration_ns)
+
+    def types(self) -> dict[str, set[str]]:
+        """{topic: the message types recorded under it}."""
+        out: dict[str, set[str]] = {}
+        for topic, msgtype, _ in self.topics:
+            out.setdefault(topic, set()).add(msgtype)
+        return out
+
+
+def bag_info(path: str | Path) -> BagInfo:
+    """The metadata of the rosbag2 directory ``path`` (rosbags' errors for what is not one)."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(path) as reader:
+        counts: dict[tuple[str, str], int] = {}
+        for c in reader.connections:
+            counts[(c.topic, c.msgtype)] = counts.get((c.topic, c.msgtype), 0) + c.msgcount
+        empty = reader.message_count == 0
+        return BagInfo(
+            tuple(sorted((t, ty, n) for (t, ty), n in counts.items())),
+            reader.message_count,
+            None if empty else reader.start_time,
+            None if empty else reader.end_time,
+            0 if empty else reader.duration,
+        )
+
+
+def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
+    """{topic: [(bag timestamp ns, deserialised message), ...]} of the given topics (None: all),
+    each in bag order; a wanted topic the bag has no connection for is left out."""
+    from rosbags.rosbag2 import Reader
+
+    store = typestore()
+    wanted = None if topics is None else set(topics)
+    out: dict[str, list[tuple[int, Any]]] = {}
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for c in conns:
+            out.setdefault(c.topic, [])
+        if not conns:  # rosbags reads every connection for an empty list
+            return out
+        for conn, timestamp, raw in reader.messages(connections=conns):
+            out[conn.topic].append((timestamp, store.deserialize_cdr(raw, conn.msgtype)))
+    return out
+
+
+class BagWriter:
+    """A new MCAP rosbag2 directory at ``path``: connections per topic, then raw CDR messages
+    under bag timestamps (ns). ``close()`` (or leaving the ``with`` block) finishes it."""
+
+    def __init__(self, path: str | Path) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.store = typestore()
+        self._writer = Writer(Path(path), version=WRITER_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+
+    def add_topic(self, topic: str, msgtype: str) -> Any:
+        """A connection for ``topic`` of ``msgtype`` (e.g. 'geometry_msgs/msg/PoseStamped')."""
+        return self._writer.add_connection(topic, msgtype, typestore=self.store, offered_qos_profiles=offered_qos())
+
+    def write(self, connection: Any, timestamp_ns: int, raw: bytes) -> None:
+        self._writer.write(connection, timestamp_ns, raw)
+
+    def write_message(self, connection: Any, timestamp_ns: int, message: Any) -> None:
+        """A rosbags message (``self.store.types[...]``), serialised to CDR."""
+        self.write(connection, timestamp_ns, self.store.serialize_cdr(message, connection.msgtype))
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
