@@ -1,4 +1,5 @@
-"""The commands README.md and docs/*.md quote exist, and every ``--flag`` they quote is accepted.
+"""The commands README.md and docs/*.md quote exist, every ``--flag`` they quote is accepted, and
+their relative links lead to a file and heading that exist.
 
 A quoted command is a line of a fenced code block, or an inline code span with arguments, that runs a softarm
 console script (``softarm-experiment …``), ``ros2 run <pkg> <exe>``, ``ros2 launch <pkg> <file>``,
@@ -265,6 +266,40 @@ def problems(quotes: list[Quoted]) -> list[str]:
     return [p for q in quotes for p in (*refused_flags(q, options), *refused_launch_args(q))]
 
 
+# ---------------------------------------------------------------------------------- the links
+
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def anchors(text: str) -> set[str]:
+    """GitHub's heading anchors: lower case, punctuation dropped, spaces as hyphens."""
+    found = set()
+    for heading in re.findall(r"^#{1,6} +(.+?) *$", FENCE.sub("", text), re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        found.add(slug)
+    return found
+
+
+def shown(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else path.name
+
+
+def broken_links(doc: Path) -> list[str]:
+    """Relative links of a page whose file or heading does not exist."""
+    broken = []
+    text = doc.read_text()
+    for target in LINK.findall(FENCE.sub("", text)):
+        if re.match(r"^[a-z]+:", target):  # http(s):, mailto:
+            continue
+        path, _, anchor = target.partition("#")
+        file = (doc.parent / path).resolve() if path else doc
+        if not file.exists():
+            broken.append(f"{shown(doc)}: no file {path}")
+        elif anchor and file.suffix == ".md" and anchor not in anchors(file.read_text()):
+            broken.append(f"{shown(doc)}: no heading #{anchor} in {shown(file)}")
+    return broken
+
+
 # ---------------------------------------------------------------------------------- the tests
 
 
@@ -277,6 +312,24 @@ def test_docs_quote_commands() -> None:
 
 def test_every_quoted_command_and_flag_exists() -> None:
     assert problems(all_quotes()) == []
+
+
+def test_every_link_resolves() -> None:
+    assert [b for doc in DOCS for b in broken_links(doc)] == []
+
+
+def test_a_broken_link_fails(tmp_path: Path) -> None:
+    (tmp_path / "other.md").write_text("# Other page\n\n## The `softarm-demo` part\n")
+    page = tmp_path / "page.md"
+    page.write_text(
+        "# Page\n\n[ok](other.md#the-softarm-demo-part) [self](#page) [web](https://example.org)\n"
+        "[gone](missing.md) [no heading](other.md#nothing) [here](#nowhere)\n"
+    )
+    assert broken_links(page) == [
+        "page.md: no file missing.md",
+        "page.md: no heading #nothing in other.md",
+        "page.md: no heading #nowhere in page.md",
+    ]
 
 
 SYNTHETIC = """
