@@ -300,6 +300,26 @@ def broken_links(doc: Path) -> list[str]:
     return broken
 
 
+# ---------------------------------------------------------------------------------- the paths
+
+PATH = re.compile(r"^(softarm_\w+|tests|benchmarks|scripts|ros_ws|docs)/[\w./-]*\w$")
+
+
+def missing_paths(text: str, name: str) -> list[str]:
+    """Repo paths quoted in inline code that do not exist. ``softarm_x/mod.py`` is short for
+    ``softarm_x/softarm_x/mod.py`` (a package's module), as the pages write it."""
+    found = []
+    prose = FENCE.sub(lambda m: "\n" * m.group(0).count("\n"), text)
+    for span in INLINE.finditer(prose):
+        path = span.group(1)
+        if not PATH.match(path) or "<" in path:
+            continue
+        package, _, rest = path.partition("/")
+        if not ((ROOT / path).exists() or (ROOT / package / package / rest).exists()):
+            found.append(f"{name}:{text.count(chr(10), 0, span.start()) + 1}: no {path}")
+    return found
+
+
 # ---------------------------------------------------------------------------------- the tests
 
 
@@ -312,6 +332,14 @@ def test_docs_quote_commands() -> None:
 
 def test_every_quoted_command_and_flag_exists() -> None:
     assert problems(all_quotes()) == []
+
+
+def test_every_quoted_path_exists() -> None:
+    found = [m for doc in DOCS for m in missing_paths(doc.read_text(), str(doc.relative_to(ROOT)))]
+    assert found == []
+    assert missing_paths("`softarm_sim/pcc.py` `tests/conftest.py` `softarm_sim/gone.py`", "x.md") == [
+        "x.md:1: no softarm_sim/gone.py"
+    ]
 
 
 def test_every_link_resolves() -> None:
