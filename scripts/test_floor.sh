@@ -1,9 +1,15 @@
 #!/usr/bin/env bash
-# Run the pure-Python unit tests on the Ubuntu 24.04 floor (numpy 1.26.4, scipy 1.11.4,
-# matplotlib 3.6.3: requirements-ubuntu2404.txt) in a venv of their own, .venv-floor/.
+# Run the pure-Python unit tests on the Ubuntu 24.04 floor: noble's Python 3.12 (the one ROS 2
+# Jazzy runs on there) with noble's numeric stack (numpy 1.26.4, scipy 1.11.4;
+# requirements-ubuntu2404.txt says which pins differ from apt and why), in a venv of its own,
+# .venv-floor/.
 #
-#   1. .venv-floor/ (python3.11 -m venv) with requirements-ubuntu2404.txt, wheels only; pip runs
-#      again only when that file changes (stamp in the venv);
+# The ROS 2 wheels .venv uses are cp311 only, so this venv has no ROS: the floor covers the
+# ROS-free tests. What needs rclpy is tested on 3.11 by scripts/run_tests.sh.
+#
+#   1. .venv-floor/ (Python 3.12 -m venv) with requirements-ubuntu2404.txt, wheels only; pip runs
+#      again only when that file changes (stamp in the venv), the venv is made anew when it is
+#      not a 3.12 one;
 #   2. the tests: `pytest -m unit` over every package's test/ (pytest.ini's unit marker), less
 #      the files that need ROS: a test file is left out when it, its conftest.py or a repo module
 #      it imports at module level (transitively) imports rclpy, a *_msgs/*_srvs package,
@@ -11,15 +17,39 @@
 #      The list of what was left out, and why, is printed.
 #
 # usage: bash scripts/test_floor.sh [pytest args...]     e.g. -x, -k pcc, -q
-# env:   PYTHON=python3.11   SOFTARM_FLOOR_VENV=<path> (default .venv-floor)
+# env:   PYTHON=<a Python 3.12> (default: python3.12 if it runs, else pyenv's newest 3.12.x)
+#        SOFTARM_FLOOR_VENV=<path> (default .venv-floor)
 set -euo pipefail
 # shellcheck source=scripts/common.sh
 source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 VENV="${SOFTARM_FLOOR_VENV:-$SOFTARM_ROOT/.venv-floor}"
 REQ="$SOFTARM_ROOT/requirements-ubuntu2404.txt"
-PY="${PYTHON:-python3.11}"
+FLOOR_PY_VERSION="3.12"
 log() { printf '[test_floor] %s\n' "$*"; }
 die() { printf '[test_floor] ERROR: %s\n' "$*" >&2; exit 1; }
+
+# True when "$1" runs and is Python $FLOOR_PY_VERSION.
+is_floor_python() {
+  "$1" -c "import sys; sys.exit(f'{sys.version_info[0]}.{sys.version_info[1]}' != '$FLOOR_PY_VERSION')" 2>/dev/null
+}
+
+# The interpreter: $PYTHON, else python3.12 on PATH, else pyenv's (a pyenv shim for a version
+# that is installed but not selected is on PATH and fails, hence the check that it runs).
+find_python() {
+  if [ -n "${PYTHON:-}" ]; then
+    is_floor_python "$PYTHON" || die "PYTHON=$PYTHON is not a working Python $FLOOR_PY_VERSION"
+    echo "$PYTHON"
+    return
+  fi
+  local cand
+  for cand in "python$FLOOR_PY_VERSION" $(ls -d "${PYENV_ROOT:-$HOME/.pyenv}/versions/$FLOOR_PY_VERSION".*/bin/python"$FLOOR_PY_VERSION" 2>/dev/null | sort -rV); do
+    if is_floor_python "$cand"; then
+      echo "$cand"
+      return
+    fi
+  done
+  die "no Python $FLOOR_PY_VERSION found (Ubuntu 24.04: apt install python3.12-venv; or set PYTHON=/path/to/python3.12)"
+}
 
 # One install at a time per venv (several shells may run this at once).
 if command -v flock >/dev/null; then
@@ -29,11 +59,11 @@ fi
 
 # --- 1. the floor venv ------------------------------------------------------------------------
 if ! { [ -x "$VENV/bin/python" ] && [ "$(cat "$VENV/.softarm_path" 2>/dev/null)" = "$VENV" ] \
-       && "$VENV/bin/python" -c '' 2>/dev/null; }; then
-  command -v "$PY" >/dev/null || die "$PY not found (set PYTHON=/path/to/python3.11)"
-  log "creating $VENV"
+       && is_floor_python "$VENV/bin/python"; }; then
+  PY="$(find_python)"
+  log "creating $VENV with $PY ($("$PY" -V))"
   rm -rf "$VENV"
-  "$PY" -m venv "$VENV" || die "venv creation failed (Debian: apt install python3.11-venv)"
+  "$PY" -m venv "$VENV" || die "venv creation failed (Debian: apt install python3.12-venv)"
   echo "$VENV" > "$VENV/.softarm_path"
 fi
 VPY="$VENV/bin/python"
@@ -47,8 +77,9 @@ if [ "$(cat "$VENV/.softarm_requirements.sha256" 2>/dev/null)" != "$req_hash" ];
   [ "${PIPESTATUS[0]}" = 0 ] || die "pip install -r $REQ failed"
   echo "$req_hash" > "$VENV/.softarm_requirements.sha256"
 fi
-"$VPY" -c 'import numpy, scipy, matplotlib
-print(f"[test_floor] numpy {numpy.__version__}, scipy {scipy.__version__}, matplotlib {matplotlib.__version__}")'
+"$VPY" -c 'import platform, numpy, scipy, matplotlib
+print(f"[test_floor] Python {platform.python_version()}, numpy {numpy.__version__}, scipy {scipy.__version__}, "
+      f"matplotlib {matplotlib.__version__}")'
 
 # --- 2. the ROS-free unit tests -----------------------------------------------------------------
 cd "$SOFTARM_ROOT"
