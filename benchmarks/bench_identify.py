@@ -31,7 +31,11 @@ from softarm_learner.spaces import ActionSpace  # noqa: E402
 from softarm_sim.arm import SimulatedArm  # noqa: E402
 from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel  # noqa: E402
 from softarm_sim.fidelity import REALISTIC  # noqa: E402
-from softarm_sim.identify import ExcitationDesign, Recording, excitation, gauge, identify, table  # noqa: E402
+from softarm_sim.identify import identify  # noqa: E402
+from softarm_sim.identify_excitation import ExcitationDesign, excitation  # noqa: E402
+from softarm_sim.identify_model import gauge  # noqa: E402
+from softarm_sim.identify_recording import Recording  # noqa: E402
+from softarm_sim.identify_report import table  # noqa: E402
 
 DELAY_S = 0.1
 HIDDEN = SimModel(

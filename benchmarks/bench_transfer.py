@@ -147,7 +147,10 @@ def identify_plant(
     """Excite the plant's streaming arm, identify, write the overlay, retrain on it."""
     from softarm_experiment.experiment import ExperimentConfig, run_experiment
     from softarm_sim.arm import SimulatedArm
-    from softarm_sim.identify import ExcitationDesign, IdentifyError, Recording, excitation, identify, write_overlay
+    from softarm_sim.identify import identify
+    from softarm_sim.identify_excitation import ExcitationDesign, excitation
+    from softarm_sim.identify_recording import IdentifyError, Recording
+    from softarm_sim.identify_report import write_overlay
 
     rng = np.random.default_rng(seed + 11)
     layout = ArmLayout.uniform(1)

@@ -13,12 +13,11 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- softarm-identify reads bags (PyPI only, rosdep uses pip) -->
   <exec_depend>python3-scipy</exec_depend>  <!-- identification: least_squares -->
   <exec_depend>softarm_core</exec_depend>
   <exec_depend>python3-yaml</exec_depend>  <!-- calibration.py reads parameter files (overlays) -->
   <exec_depend>softarm_cpg</exec_depend>  <!-- CPG numerics for the plants and steady features -->
-  <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, stamps, JointState parsing -->
+  <exec_depend>softarm_ros</exec_depend>  <!-- node main, parameters, stamps, JointState parsing, names, bags (softarm-identify) -->
   <exec_depend>python3-mujoco-pip</exec_depend>  <!-- the physics twin (twin.py): PyPI only, rosdep uses pip -->
 
   <test_depend>python3-pytest</test_depend>

@@ -14,7 +14,7 @@ import pytest
 
 import helpers
 from softarm_sim.calibration import SimModel, load_sim_model
-from softarm_sim.identify import gauge
+from softarm_sim.identify_model import gauge
 
 pytestmark = pytest.mark.graph
 

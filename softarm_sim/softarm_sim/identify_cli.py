@@ -1,5 +1,5 @@
 """``softarm-identify``: fit an arm's geometry, tendon calibration, lag and tracker frame to a
-short excitation and write a sim_node parameter overlay (softarm_learner/identify.py)."""
+short excitation and write a sim_node parameter overlay (softarm_sim/identify.py)."""
 
 from __future__ import annotations
 
@@ -10,18 +10,12 @@ from pathlib import Path
 import numpy as np
 
 from softarm_core.atomic import atomic_open
+from softarm_core.layout import ArmLayout
 
-from .identify import (
-    MAX_EXCITATION_S,
-    ExcitationDesign,
-    IdentifyError,
-    Recording,
-    excitation,
-    identify,
-    read_bag,
-    table,
-    write_overlay,
-)
+from .identify import identify
+from .identify_excitation import MAX_EXCITATION_S, ExcitationDesign, excitation
+from .identify_recording import IdentifyError, Recording, read_recording
+from .identify_report import table, write_overlay
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,7 +147,7 @@ def _fit_and_write(rec: Recording, args: argparse.Namespace) -> int:
 
 
 def _run_bag(args: argparse.Namespace) -> int:
-    return _fit_and_write(read_bag(args.bag, args.namespace), args)
+    return _fit_and_write(read_recording(args.bag, args.namespace), args)
 
 
 def _run_live(args: argparse.Namespace, ros_args: list[str]) -> int:
@@ -176,8 +170,9 @@ def _run_live(args: argparse.Namespace, ros_args: list[str]) -> int:
 def _run_excitation(args: argparse.Namespace) -> int:
     if args.modules < 1:
         raise IdentifyError(f"--modules must be >= 1, got {args.modules}")
-    t, x, _ = excitation(3 * args.modules, _design(args))
-    header = "t," + ",".join(f"tendon_{j}" for j in range(1, x.shape[1] + 1))
+    names = ArmLayout.uniform(args.modules).joint_names
+    t, x, _ = excitation(len(names), _design(args))
+    header = ",".join(["t", *names])
     with atomic_open(args.out, "w") as fh:
         np.savetxt(fh, np.column_stack([t, x]), delimiter=",", header=header, comments="", fmt="%.9f")
     print(f"wrote {args.out}: {len(t)} commands over {t[-1]:g} s")

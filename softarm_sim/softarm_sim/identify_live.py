@@ -41,11 +41,10 @@ from softarm_ros.contract import CPG_COMMAND, STREAM_QOS, TOPIC_QOS, TRACKER_POS
 from softarm_ros.node import run_node
 from softarm_ros.stamps import nanoseconds_to_seconds, seconds_to_stamp, stamp_to_seconds
 
-from .identify import ExcitationDesign, IdentifyError, Recording, excitation, recording_from_messages
+from .identify_excitation import ExcitationDesign, excitation
+from .identify_recording import COMMAND_TYPE, POSE_TYPE, IdentifyError, Recording, recording_from_messages
 
 NODE_NAME = "softarm_identify"
-COMMAND_TYPE = "sensor_msgs/msg/JointState"
-POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 SETTLE_S = 1.0  # node-clock s of the start position before the excitation: the fit assumes the arm at rest there
 RETURN_S = 1.0  # node-clock s of the raised-cosine return to the start position (no step at the end)
 HOLD_S = 0.5  # node-clock s the start position is sent after the return, so a lock-stepped sim reaches it

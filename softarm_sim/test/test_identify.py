@@ -11,20 +11,17 @@ import pytest
 
 from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_ros.bag import BagWriter
+from softarm_ros.stamps import NS_PER_S, seconds_to_nanoseconds
 from softarm_sim import identify_cli
 from softarm_sim.arm import SimulatedArm
 from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel, load_sim_model
 from softarm_sim.fidelity import REALISTIC, Fidelity
-from softarm_sim.identify import (
-    ExcitationDesign,
-    IdentifyError,
-    Recording,
-    excitation,
-    gauge,
-    identify,
-    overlay_text,
-    write_overlay,
-)
+from softarm_sim.identify import identify
+from softarm_sim.identify_excitation import ExcitationDesign, excitation
+from softarm_sim.identify_model import gauge
+from softarm_sim.identify_recording import IdentifyError, Recording
+from softarm_sim.identify_report import overlay_text, write_overlay
 
 pytestmark = pytest.mark.unit
 
@@ -164,23 +161,15 @@ def _still() -> Recording:
 
 
 def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
+    with BagWriter(path) as w:
+        T = w.store.types
 
-    store = get_typestore(Stores.ROS2_JAZZY)
-    T = store.types
+        def stamp(s: float):
+            ns = seconds_to_nanoseconds(s)
+            return T["builtin_interfaces/msg/Time"](sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
 
-    def stamp(s: float):
-        ns = round(s * 1e9)
-        return T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        cmd = w.add_connection("/softarm/cpg/command", "sensor_msgs/msg/JointState", typestore=store)
-        pose = (
-            w.add_connection("/softarm/tracker/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
-            if poses
-            else None
-        )
+        cmd = w.add_topic("/softarm/cpg/command", "sensor_msgs/msg/JointState")
+        pose = w.add_topic("/softarm/tracker/pose", "geometry_msgs/msg/PoseStamped") if poses else None
         events = [(t, "c", k) for k, t in enumerate(rec.command_t)]
         if poses:
             events += [(t, "p", k) for k, t in enumerate(rec.pose_t)]
@@ -193,7 +182,7 @@ def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
                     velocity=rec.command_v[k][[1, 0, 2]],
                     effort=np.zeros(0),
                 )
-                w.write(cmd, round(t * 1e9), store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+                w.write_message(cmd, seconds_to_nanoseconds(t), msg)
             else:
                 p, q = rec.pose_p[k], rec.pose_q[k]
                 msg = T["geometry_msgs/msg/PoseStamped"](
@@ -203,7 +192,7 @@ def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
                         orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
                     ),
                 )
-                w.write(pose, round(t * 1e9), store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+                w.write_message(pose, seconds_to_nanoseconds(t), msg)
     return path
 
 
