@@ -24,13 +24,16 @@ from softarm_experiment.experiment import (
 )
 from softarm_learner.reward import error
 from softarm_learner.spaces import ActionSpace
-from softarm_sim.calibration import CalibratedExactPlant, load_sim_model
+from softarm_sim.calibration import load_sim_model
 from softarm_sim.fidelity import PRESETS
+from softarm_sim.plant import CalibratedExactPlant
 from softarm_sim.steady import steady_features
 
 pytestmark = pytest.mark.unit
 
-TINY = dict(workspace_size=250, epochs=2, first_iterations=150, later_iterations=10)
+# Enough to learn with a wide margin on every test's criterion (after/before ~0.06 against 0.25,
+# ~0.15 against 0.6 without hindsight), small enough for a unit test.
+TINY = dict(workspace_size=120, epochs=2, first_iterations=60, later_iterations=5)
 
 
 def test_workspace_split_is_nine_to_one_and_disjoint():
@@ -46,19 +49,25 @@ def test_workspace_split_is_nine_to_one_and_disjoint():
 
 def test_training_improves_the_policy_and_is_reproducible():
     cfg = ExperimentConfig(seed=5, **TINY)
+    run = run_experiment(cfg)
+    ws, log = run.workspace, run.log
+    # The untrained policy the run started from (new_policy is deterministic), on the same targets.
+    before, _ = evaluate(new_policy(cfg, ws), make_plant(cfg, np.random.default_rng(0)), ws.features[ws.train])
+    assert run.repeatability.mean() < 0.25 * before.mean()
+    assert log.samples == log.curve_samples[-1] and len(log.curve_error) == cfg.epochs * len(ws.train)
+    assert log.cpu_time_s > log.probe_cpu_s > 0.0 and log.cpu_us_per_trial > 0.0
+    a, b = run.metrics(), run_experiment(cfg).metrics()
+    for key in ("repeatability", "generalization", "samples"):
+        assert a[key] == b[key]
+
+
+def test_training_without_a_probe_spends_no_probe_time():
+    cfg = ExperimentConfig(seed=0, workspace_size=20, epochs=1, first_iterations=5, later_iterations=1)
     rng = np.random.default_rng(cfg.seed)
     plant = make_plant(cfg, rng)
     ws = build_workspace(cfg, plant, rng)
-    policy = new_policy(cfg, ws)
-    before, _ = evaluate(policy, plant, ws.features[ws.train])
-    log = train(cfg, policy, plant, ws, rng)
-    after, _ = evaluate(policy, plant, ws.features[ws.train])
-    assert after.mean() < 0.25 * before.mean()
-    assert log.samples == log.curve_samples[-1] and len(log.curve_error) == cfg.epochs * len(ws.train)
-    assert log.cpu_time_s > 0.0 and log.probe_cpu_s == 0.0 and log.cpu_us_per_trial > 0.0  # no probe given
-    a, b = run_experiment(cfg).metrics(), run_experiment(cfg).metrics()
-    for key in ("repeatability", "generalization", "samples"):
-        assert a[key] == b[key]
+    log = train(cfg, new_policy(cfg, ws), plant, ws, rng)
+    assert log.samples > 0 and log.cpu_time_s > 0.0 and log.probe_cpu_s == 0.0 and log.cpu_us_per_trial > 0.0
 
 
 def test_plain_cacla_without_hindsight_also_learns():
@@ -105,13 +114,13 @@ def test_command_writes_metrics_policy_datasets_and_plots(tmp_path):
         "--seed",
         "3",
         "--workspace-size",
-        "250",
+        "100",
         "--epochs",
         "2",
         "--first-iterations",
-        "100",
+        "30",
         "--later-iterations",
-        "10",
+        "5",
         "--no-progress",
     ]
     assert main(args) == 0
@@ -119,7 +128,7 @@ def test_command_writes_metrics_policy_datasets_and_plots(tmp_path):
     for key in ("mean", "median"):
         assert 0 <= metrics["repeatability"][key] < 0.5 and 0 <= metrics["generalization"][key] < 0.5
     assert metrics["samples"] > 0 and metrics["wall_time_s"] > 0 and metrics["seed"] == 3
-    assert metrics["config"]["workspace_size"] == 250 and metrics["config"]["epochs"] == 2
+    assert metrics["config"]["workspace_size"] == 100 and metrics["config"]["epochs"] == 2
     for name in (
         "policy.npz",
         "workspace.npz",
@@ -131,7 +140,7 @@ def test_command_writes_metrics_policy_datasets_and_plots(tmp_path):
         assert (out / name).stat().st_size > 0, name
     assert (out / "fig4_generalization.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with np.load(out / "workspace.npz") as ws:
-        assert len(ws["train"]) + len(ws["test"]) == len(ws["features"]) == 250
+        assert len(ws["train"]) + len(ws["test"]) == len(ws["features"]) == 100
     # Same seed, same metrics.
     out2 = tmp_path / "run2"
     assert main(args[:1] + [str(out2)] + args[2:] + ["--no-plots"]) == 0
@@ -188,7 +197,9 @@ def test_training_continues_from_a_saved_policy(tmp_path):
     cfg = ExperimentConfig(seed=2, **TINY)
     first = run_experiment(cfg)
     path = first.policy.save(tmp_path / "p.npz")
-    cont = run_experiment(ExperimentConfig(seed=2, init_policy=str(path), **{**TINY, "epochs": 1}))
+    # What is checked is the first probe, before any training: the continued run's budget is minimal.
+    short = {**TINY, "epochs": 1, "first_iterations": 1, "later_iterations": 1}
+    cont = run_experiment(ExperimentConfig(seed=2, init_policy=str(path), **short))
     assert cont.policy.metadata["init_policy"] == str(path)
     # Starting from a trained policy, the first probe is already as good as the end of the first run.
     assert cont.log.probe_error[0] < 0.5 * first.log.probe_error[0]

@@ -235,7 +235,7 @@ def test_unknown_refiner_is_refused() -> None:
 
 def test_init_workspace_starts_training_from_the_fit() -> None:
     base = ExperimentConfig(
-        seed=2, workspace_size=400, epochs=2, first_iterations=50, later_iterations=10, rbf_centers=4
+        seed=2, workspace_size=200, epochs=2, first_iterations=50, later_iterations=10, rbf_centers=4
     )
     plain = run_experiment(base)
     fitted_run = run_experiment(replace(base, init="workspace"))
@@ -243,6 +243,6 @@ def test_init_workspace_starts_training_from_the_fit() -> None:
     assert fitted_run.generalization.mean() < plain.generalization.mean()
     # The fit's guesses mostly meet the threshold at once: far fewer training trials.
     assert fitted_run.log.samples < 0.5 * plain.log.samples
-    assert fitted_run.metrics()["workspace_trials"] == plain.metrics()["workspace_trials"] == 400
+    assert fitted_run.metrics()["workspace_trials"] == plain.metrics()["workspace_trials"] == 200
     with pytest.raises(ValueError, match="init"):
         ExperimentConfig(init="everything")
