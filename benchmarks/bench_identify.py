@@ -29,13 +29,14 @@ from softarm_core.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after t
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_learner.spaces import ActionSpace  # noqa: E402
 from softarm_sim.arm import SimulatedArm  # noqa: E402
-from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel  # noqa: E402
+from softarm_sim.calibration import ArmCalibration, SimModel  # noqa: E402
 from softarm_sim.fidelity import REALISTIC  # noqa: E402
 from softarm_sim.identify import identify  # noqa: E402
 from softarm_sim.identify_excitation import ExcitationDesign, excitation  # noqa: E402
 from softarm_sim.identify_model import gauge  # noqa: E402
 from softarm_sim.identify_recording import Recording  # noqa: E402
 from softarm_sim.identify_report import table  # noqa: E402
+from softarm_sim.plant import CalibratedExactPlant  # noqa: E402
 
 DELAY_S = 0.1
 HIDDEN = SimModel(

@@ -66,8 +66,9 @@ from softarm_learner.cacla import Exploration  # noqa: E402
 from softarm_learner.learner import LearnSettings  # noqa: E402
 from softarm_learner.policy import Policy  # noqa: E402
 from softarm_learner.target_session import TargetRequest, TargetSession, run_session  # noqa: E402
-from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel  # noqa: E402
+from softarm_sim.calibration import ArmCalibration, SimModel  # noqa: E402
 from softarm_sim.fidelity import PRESETS, REALISTIC  # noqa: E402
+from softarm_sim.plant import CalibratedExactPlant  # noqa: E402
 
 TOLERANCE = 0.03
 PLANTS = ("nominal", "mismatched", "realistic", "twin")

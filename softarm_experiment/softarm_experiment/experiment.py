@@ -24,9 +24,9 @@ from softarm_learner.spaces import ActionSpace, StateSpace
 from softarm_learner.target_session import TargetRequest, TargetSession, run_session
 from softarm_learner.workspace_fit import INIT_CHOICES, fit_actor
 from softarm_sim.arm import SimulatedArm
-from softarm_sim.calibration import CalibratedExactPlant, SimModel, load_sim_model
+from softarm_sim.calibration import SimModel, load_sim_model
 from softarm_sim.fidelity import PRESETS
-from softarm_sim.plant import ExactPlant, StreamingPlant
+from softarm_sim.plant import CalibratedExactPlant, ExactPlant, StreamingPlant
 
 FEATURE_SOURCES = ("exact", "lockin", "adaptive")
 # The PCC presets, and the MuJoCo twin (softarm_sim.twin): no closed form, lock-in features only.

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 from collections import deque
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 from softarm_core.plant import TrackerSample
 
+from .calibration import ArmCalibration
 from .fidelity import KINEMATIC, Fidelity, TrackerNoise
 from .pcc import tip_pose
-
-if TYPE_CHECKING:  # calibration imports plant, which imports this module
-    from .calibration import ArmCalibration
 
 
 class SimulatedArm:

@@ -13,8 +13,8 @@ pitch, yaw in degrees, R = Rz(yaw)·Ry(pitch)·Rx(roll) (the ROS fixed-axis conv
 
 :class:`SimModel` is what sim_node's parameters say about the arm (layout, calibration, lag);
 it reads both the node's declared values and a parameter file such as the overlay that
-``softarm-identify`` writes. :class:`CalibratedExactPlant` is the closed-form steady state of such
-an arm, composed from :mod:`softarm_sim.steady` and :mod:`softarm_sim.pcc` from outside.
+``softarm-identify`` writes. The closed-form steady state of such an arm is
+:class:`softarm_sim.plant.CalibratedExactPlant`.
 """
 
 from __future__ import annotations
@@ -28,15 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from softarm_core.features import fundamental_basis, sampled_features
 from softarm_core.frames import matrix_quaternion, quat_multiply, rpy_matrix
-from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
-from softarm_cpg.network import CPGConfig
+from softarm_core.layout import ArmLayout, ModuleGeometry
 
 from .fidelity import KINEMATIC, Fidelity
-from .pcc import kinematics, tip_pose
-from .plant import ExactPlant, check_action
-from .steady import SteadyState
+from .pcc import tip_pose
 
 # Plausibility bounds: a calibration outside them is a unit mistake or a failed fit, not an arm.
 GAIN_RANGE = (0.05, 20.0)
@@ -302,33 +298,3 @@ def load_sim_model(path: str | Path) -> SimModel:
         return SimModel.from_parameters(read_parameter_file(path))
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
-
-
-# ------------------------------------------------------------------ exact steady state
-
-
-class CalibratedExactPlant(ExactPlant):
-    """The closed-form steady state of a calibrated arm: the steady lagged CPG tendons
-    (:class:`~softarm_sim.steady.SteadyState`), then gains/offsets, the per-module PCC chain and
-    the tracker rotation (the translation does not change the features). An ExactPlant, so the
-    experiment measures it in vectorised batches."""
-
-    def __init__(self, cpg: CPGConfig, model: SimModel, fidelity: Fidelity = KINEMATIC) -> None:
-        fidelity = model.fidelity(fidelity)
-        super().__init__(cpg, model.layout, fidelity)
-        self.model = model
-        self._tendons = SteadyState(cpg, None, fidelity, samples=self.SAMPLES)
-        self._kinematics = kinematics(as_layout(model.layout))
-        self._basis = fundamental_basis(self.SAMPLES, self.SAMPLES)
-
-    def tip(self, actions: np.ndarray) -> np.ndarray:
-        """Tip positions over one steady period as the tracker sees them: (..., samples, 3)."""
-        x = self.model.calibration.apply(self._tendons.tendons(actions))
-        return self.model.calibration.to_tracker(self._kinematics.tip_position(x))
-
-    def measure(self, actions: np.ndarray) -> np.ndarray:
-        self.layout.check_action(actions)
-        return sampled_features(self.tip(actions), self._basis)
-
-    def measure_one(self, action: np.ndarray) -> np.ndarray:
-        return self.measure(check_action(action, self.layout))

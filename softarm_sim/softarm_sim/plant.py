@@ -1,7 +1,8 @@
 """Simulated plants: ``ExactPlant`` evaluates the steady state in closed form (vectorised over
-batches of actions); ``StreamingPlant`` runs the loop as the rig does: the streaming CPG drives
-the simulated arm, the tracker samples feed a streaming estimator, and the trial ends when it has
-settled. The interface they implement is :class:`softarm_core.plant.Plant`.
+batches of actions), ``CalibratedExactPlant`` the same for an arm that is not the nominal model
+(softarm_sim.calibration); ``StreamingPlant`` runs the loop as the rig does: the streaming CPG
+drives the simulated arm, the tracker samples feed a streaming estimator, and the trial ends when
+it has settled. The interface they implement is :class:`softarm_core.plant.Plant`.
 """
 
 from __future__ import annotations
@@ -11,12 +12,15 @@ from collections.abc import Callable
 
 import numpy as np
 
+from softarm_core.features import fundamental_basis, sampled_features
 from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 from softarm_core.plant import FeatureEstimator, StreamingArm
 from softarm_cpg.network import CPGConfig, CPGNetwork, validate_actions
 
 from .arm import SimulatedArm
+from .calibration import SimModel
 from .fidelity import KINEMATIC, Fidelity
+from .pcc import kinematics
 from .steady import SteadyState
 
 
@@ -51,6 +55,33 @@ def check_action(action: np.ndarray, layout: ArmLayout) -> np.ndarray:
     if not all(map(math.isfinite, values)) or min(values[:n]) < 0.0:
         return validate_actions(a, n)
     return a
+
+
+class CalibratedExactPlant(ExactPlant):
+    """The closed-form steady state of a calibrated arm: the steady lagged CPG tendons
+    (:class:`~softarm_sim.steady.SteadyState`), then gains/offsets, the per-module PCC chain and
+    the tracker rotation (the translation does not change the features). An ExactPlant, so the
+    experiment measures it in vectorised batches."""
+
+    def __init__(self, cpg: CPGConfig, model: SimModel, fidelity: Fidelity = KINEMATIC) -> None:
+        fidelity = model.fidelity(fidelity)
+        super().__init__(cpg, model.layout, fidelity)
+        self.model = model
+        self._tendons = SteadyState(cpg, None, fidelity, samples=self.SAMPLES)
+        self._kinematics = kinematics(as_layout(model.layout))
+        self._basis = fundamental_basis(self.SAMPLES, self.SAMPLES)
+
+    def tip(self, actions: np.ndarray) -> np.ndarray:
+        """Tip positions over one steady period as the tracker sees them: (..., samples, 3)."""
+        x = self.model.calibration.apply(self._tendons.tendons(actions))
+        return self.model.calibration.to_tracker(self._kinematics.tip_position(x))
+
+    def measure(self, actions: np.ndarray) -> np.ndarray:
+        self.layout.check_action(actions)
+        return sampled_features(self.tip(actions), self._basis)
+
+    def measure_one(self, action: np.ndarray) -> np.ndarray:
+        return self.measure(check_action(action, self.layout))
 
 
 class StreamingPlant:

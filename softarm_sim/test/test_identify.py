@@ -15,13 +15,14 @@ from softarm_ros.bag import BagWriter
 from softarm_ros.stamps import NS_PER_S, seconds_to_nanoseconds
 from softarm_sim import identify_cli
 from softarm_sim.arm import SimulatedArm
-from softarm_sim.calibration import ArmCalibration, CalibratedExactPlant, SimModel, load_sim_model
+from softarm_sim.calibration import ArmCalibration, SimModel, load_sim_model
 from softarm_sim.fidelity import REALISTIC, Fidelity
 from softarm_sim.identify import identify
 from softarm_sim.identify_excitation import ExcitationDesign, excitation
 from softarm_sim.identify_model import gauge
 from softarm_sim.identify_recording import IdentifyError, Recording
 from softarm_sim.identify_report import overlay_text, write_overlay
+from softarm_sim.plant import CalibratedExactPlant
 
 pytestmark = pytest.mark.unit
 
