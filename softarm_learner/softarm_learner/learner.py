@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,9 +29,17 @@ from .cacla import Exploration
 from .reward import WORST_REWARD, reward
 from .spaces import ActionSpace, StateSpace
 
-# How a learn session picks its trials after the first: CACLA's Gaussian exploration, or
-# Broyden/Levenberg–Marquardt steps from the policy's inverse map (softarm_learner/refine.py).
-REFINERS = ("cacla", "broyden")
+
+class Refine(StrEnum):
+    """How a learn session picks its trials after the first: CACLA's Gaussian exploration, or
+    Broyden/Levenberg–Marquardt steps from the policy's inverse map (softarm_learner/refine.py).
+    The values are what parameters and files say."""
+
+    CACLA = "cacla"
+    BROYDEN = "broyden"
+
+
+REFINERS = tuple(r.value for r in Refine)
 
 
 @dataclass
@@ -41,7 +50,7 @@ class LearnSettings:
     exploration: Exploration = field(default_factory=Exploration)
     hindsight: bool = True
     initial_reward: float = WORST_REWARD  # σ of the first trial: a request knows no reward yet
-    refine: str = "cacla"  # one of REFINERS; the session picks the episode (refine.start_episode)
+    refine: Refine = Refine.CACLA  # (or its string) the session picks the episode: refine.start_episode
     # A learn session's iteration 1 is the policy's mean (σ = 0, as reproduce), and later
     # exploring trials take σ(R) of the best reward so far, not of the last. The batch
     # experiment turns it off: the paper's σ is of the target's last reward.
@@ -50,6 +59,7 @@ class LearnSettings:
     def __post_init__(self) -> None:
         if self.refine not in REFINERS:
             raise ValueError(f"refine must be one of {', '.join(REFINERS)}, got {self.refine!r}")
+        self.refine = Refine(self.refine)
 
 
 class Proposal(NamedTuple):
@@ -109,6 +119,22 @@ class Learner(ABC):
     @abstractmethod
     def load(cls, path: str | os.PathLike) -> Learner:
         """Read a file written by :meth:`save`; raise a ValueError subclass naming what is wrong."""
+
+    @abstractmethod
+    def snapshot(self) -> object:
+        """An opaque copy of everything learning changes, for :meth:`restore`."""
+
+    @abstractmethod
+    def restore(self, snapshot: object) -> None:
+        """Undo the learning since :meth:`snapshot` returned ``snapshot``."""
+
+    @abstractmethod
+    def weights_finite(self) -> bool:
+        """Whether everything learning changes is finite (an update can overflow)."""
+
+    def describe(self) -> str:
+        """What the learner is made of, for a log line."""
+        return type(self).__name__
 
     def knows(self, targets: np.ndarray, tolerance: float = 0.1) -> np.ndarray:
         """Whether targets lie in the workspace box the learner was trained on (± tolerance)."""

@@ -22,6 +22,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -148,6 +149,19 @@ class LocalLinearInverse(Learner):
         self.pairs_actions = np.vstack([self.pairs_actions, action])
         self.pairs_features = np.vstack([self.pairs_features, features])
         self._units = np.vstack([self._units, self.actions.to_unit(action)])
+
+    def snapshot(self) -> object:
+        # add() replaces these arrays and never writes into them: references are a copy
+        return self.pairs_actions, self.pairs_features, self._units
+
+    def restore(self, snapshot: object) -> None:
+        self.pairs_actions, self.pairs_features, self._units = cast(tuple[np.ndarray, np.ndarray, np.ndarray], snapshot)
+
+    def weights_finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.pairs_actions)) and np.all(np.isfinite(self.pairs_features)))
+
+    def describe(self) -> str:
+        return f"{len(self.pairs_actions)} measured pairs, {self.neighbours} neighbours"
 
     def episode(self, target: np.ndarray, settings: LearnSettings, last_reward: float | None = None) -> Episode:
         target = np.asarray(target, dtype=float)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -66,6 +67,21 @@ class Policy(Learner):
             settings,
             settings.initial_reward if last_reward is None else last_reward,
         )
+
+    def snapshot(self) -> object:
+        return self.agent.actor_weights.copy(), self.agent.critic_weights.copy()
+
+    def restore(self, snapshot: object) -> None:
+        actor, critic = cast(tuple[np.ndarray, np.ndarray], snapshot)
+        np.copyto(self.agent.actor_weights, actor)  # in place: the agent's arrays stay the ones it owns
+        np.copyto(self.agent.critic_weights, critic)
+
+    def weights_finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.agent.actor_weights)) and np.all(np.isfinite(self.agent.critic_weights)))
+
+    def describe(self) -> str:
+        enc = self.agent.encoder
+        return f"{enc.size} RBF features ({enc.centers}/dim)"
 
     def save(self, path: str | os.PathLike) -> Path:
         path = Path(path)

@@ -29,7 +29,7 @@ import numpy as np
 
 from softarm_core.features import wrap_angle
 
-from .learner import Episode, Learner, LearnSettings, Proposal
+from .learner import Episode, Learner, LearnSettings, Proposal, Refine
 from .reward import TargetReward
 
 # Finite-difference step of the inverse map: this share of each state-box width (the RBF
@@ -53,7 +53,7 @@ def start_episode(
     """The learn episode ``settings.refine`` asks for: the learner's own (``cacla``), or Broyden
     steps that teach the learner through its own episode (``broyden``)."""
     episode = learner.episode(target, settings, last_reward)
-    if settings.refine == "broyden" and not isinstance(episode, BroydenEpisode):
+    if settings.refine == Refine.BROYDEN and not isinstance(episode, BroydenEpisode):
         episode = BroydenEpisode(learner, target, settings, episode.last_reward, teacher=episode)
     return episode
 

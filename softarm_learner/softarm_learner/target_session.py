@@ -31,151 +31,43 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
-from softarm_core.features import wrap_angle
-
 from .learner import Learner, LearnSettings, Proposal
 from .refine import start_episode
-
-MODES = ("reproduce", "learn")
-MAX_MODE_LENGTH = 32  # longer is garbage: refused, and echoed only this far
-# Phases are angles: one turn either way is a notation (wrapped to (−π, π]); beyond that it is a
-# unit mistake (degrees for radians) or garbage, and 1e300 rad has no meaningful remainder.
-MAX_PHASE_RAD = 2.0 * math.pi
-MAX_ITERATIONS_CAP = 1_000_000  # learner_node's default_max_iterations range
-# A tip amplitude beyond this is a unit mistake (mm for m) or garbage, not a target: the
-# simulated module is 0.25 m long, and no soft arm of this kind moves its tip by a metre.
-ABSURD_AMPLITUDE_M = 1.0
-
-# Session states; the finished ones are the keys of FINAL_STATES (value: success).
-ACCEPTED, RUNNING = "accepted", "running"
-REPRODUCED, CONVERGED, BUDGET_SPENT = "reproduced", "converged", "budget exhausted"
-PREEMPTED, FAILED = "pre-empted", "failed"
-FINAL_STATES = {REPRODUCED: True, CONVERGED: True, BUDGET_SPENT: True, PREEMPTED: False, FAILED: False}
+from .request import Mode, Refusal, RequestDefaults, RequestFields, TargetRequest, validate_request  # noqa: F401 - callers import them here
 
 
-class Refusal(ValueError):
-    """The request is refused; the message says why (it goes into the response)."""
+class SessionState(StrEnum):
+    """Where a session is; the values are what learner/progress and the responses say."""
+
+    ACCEPTED = "accepted"
+    RUNNING = "running"
+    REPRODUCED = "reproduced"
+    CONVERGED = "converged"
+    BUDGET_SPENT = "budget exhausted"
+    PREEMPTED = "pre-empted"
+    FAILED = "failed"
 
 
-class RequestFields(Protocol):
-    """What a SetTarget request or a ReachTarget goal carries (softarm_interfaces), duck-typed. A
-    goal has no ``wait``: its result always comes at the end, as with wait = true."""
-
-    amplitude_x: float
-    amplitude_y: float
-    amplitude_z: float
-    phase_yx: float
-    phase_zx: float
-    mode: str
-    max_iterations: int
-    tolerance: float
-    wait: bool
-
-
-@dataclass(frozen=True)
-class RequestDefaults:
-    max_iterations: int = 50
-    tolerance: float = 0.05
-    known_tolerance: float = 0.1  # how far outside the policy's workspace box, in box widths
-    max_iterations_cap: int = MAX_ITERATIONS_CAP  # a larger request budget is capped to this
-
-
-@dataclass(frozen=True)
-class TargetRequest:
-    """A validated request: target features (phases wrapped to (−π, π]) and the budget."""
-
-    target: np.ndarray
-    mode: str
-    max_iterations: int
-    tolerance: float
-    wait: bool
-    notes: tuple[str, ...] = ()  # what validation changed (a capped budget), for the response
-
-    def describe(self) -> str:
-        ax, ay, az, pyx, pzx = self.target
-        return (
-            f"Ax={ax * 1e3:.2f} mm Ay={ay * 1e3:.2f} mm Az={az * 1e3:.2f} mm "
-            f"φYX={math.degrees(pyx):.1f}° φZX={math.degrees(pzx):.1f}°"
-        )
-
-
-FIELD_NAMES = ("amplitude_x", "amplitude_y", "amplitude_z", "phase_yx", "phase_zx")
-
-
-def validate_request(req: RequestFields, policy: Learner | None, defaults: RequestDefaults) -> TargetRequest:
-    """Check a request against the loaded policy; raise :class:`Refusal` with the reason."""
-    raw_mode = req.mode or ""
-    if len(raw_mode) > MAX_MODE_LENGTH:
-        raise Refusal(
-            f"mode is {len(raw_mode)} characters long (at most {MAX_MODE_LENGTH}): {raw_mode[:MAX_MODE_LENGTH]!r}..."
-        )
-    mode = raw_mode.strip().lower() or "reproduce"
-    if mode not in MODES:
-        raise Refusal(f"unknown mode {raw_mode!r}: use 'reproduce' (or '') or 'learn'")
-    values = [float(getattr(req, name)) for name in FIELD_NAMES]
-    bad = [f"{n}={v}" for n, v in zip(FIELD_NAMES, values, strict=True) if not math.isfinite(v)]
-    if bad:
-        raise Refusal(f"target must be finite numbers, got {', '.join(bad)}")
-    negative = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[:3], values[:3], strict=True) if v < 0.0]
-    if negative:
-        raise Refusal(f"amplitudes must be >= 0 m, got {', '.join(negative)}")
-    absurd = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[:3], values[:3], strict=True) if v > ABSURD_AMPLITUDE_M]
-    if absurd:
-        raise Refusal(
-            f"amplitudes are absurd for this arm (> {ABSURD_AMPLITUDE_M:g} m; units are metres): {', '.join(absurd)}"
-        )
-    absurd = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[3:], values[3:], strict=True) if abs(v) > MAX_PHASE_RAD]
-    if absurd:
-        raise Refusal(f"{', '.join(absurd)}: phases must satisfy |φ| <= 2π (radians, not degrees)")
-    tolerance = float(req.tolerance)
-    if not math.isfinite(tolerance) or tolerance < 0.0:
-        raise Refusal(f"tolerance must be a finite error >= 0 (0 = node default), got {req.tolerance}")
-    if policy is None:
-        raise Refusal("no policy loaded: set parameter policy_file and call learner/reload_policy")
-    target = np.array(values)
-    target[3:] = wrap_angle(target[3:])
-    if not bool(policy.knows(target, tolerance=defaults.known_tolerance)):
-        raise Refusal(
-            f"target outside what the policy knows (its workspace box ± {defaults.known_tolerance:g} "
-            f"of each range): {_describe_box(policy, target)}"
-        )
-    notes: tuple[str, ...] = ()
-    if mode == "reproduce":
-        budget = 1
-    else:
-        budget = int(req.max_iterations) if int(req.max_iterations) > 0 else defaults.max_iterations
-        if budget > defaults.max_iterations_cap:
-            notes = (f"max_iterations {budget} capped to the node's limit {defaults.max_iterations_cap}",)
-            budget = defaults.max_iterations_cap
-    wait = bool(getattr(req, "wait", True))
-    return TargetRequest(target, mode, budget, tolerance if tolerance > 0.0 else defaults.tolerance, wait, notes)
-
-
-def _describe_box(policy: Learner, target: np.ndarray) -> str:
-    """Which components lie outside the policy's state box, with the box, for the refusal."""
-    space = policy.states
-    u = space.to_unit(target)
-    parts = []
-    for k, name in enumerate(FIELD_NAMES):
-        if space.periodic[k] or 0.0 <= u[k] <= 1.0:
-            continue
-        lo, hi = space.low[k], space.low[k] + space.width[k]
-        if k < 3:
-            parts.append(f"{name}={target[k]:.4g} m not in [{lo:.4g}, {hi:.4g}] m")
-        else:
-            parts.append(
-                f"{name}={math.degrees(target[k]):.1f}° not in [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]"
-            )
-    return "; ".join(parts) or "outside the box"
+# The finished states, and whether each is a success.
+FINAL_STATES = {
+    SessionState.REPRODUCED: True,
+    SessionState.CONVERGED: True,
+    SessionState.BUDGET_SPENT: True,
+    SessionState.PREEMPTED: False,
+    SessionState.FAILED: False,
+}
+# The states by their bare names, as callers compare them.
+ACCEPTED, RUNNING, REPRODUCED, CONVERGED, BUDGET_SPENT, PREEMPTED, FAILED = SessionState
 
 
 class Iteration(NamedTuple):
-    """One measured iteration (immutable; a NamedTuple: a trial creates one, and a frozen
-    dataclass's __init__ costs three times as much)."""
+    """One measured iteration (immutable; a NamedTuple because every trial creates one and it is
+    the cheapest immutable record to build)."""
 
     index: int  # type: ignore[assignment]  # 1-based; shadows tuple.index, which nothing calls
     action: np.ndarray  # SI, as published
@@ -233,7 +125,7 @@ class TargetSession:
         self.done = threading.Event()  # set by the driver once it will touch the session no more
         self._state = ACCEPTED
         self._reason = ""
-        self._learn = request.mode == "learn"
+        self._learn = request.mode == Mode.LEARN
         self._episode = (
             start_episode(policy, request.target, settings, last_reward)
             if self._learn
@@ -249,7 +141,7 @@ class TargetSession:
 
     # --- any thread ------------------------------------------------------------------------
     @property
-    def state(self) -> str:
+    def state(self) -> SessionState:
         with self._lock:
             return self._state
 
@@ -302,7 +194,7 @@ class TargetSession:
         values = {
             "request": str(self.request_id),
             "target": _fmt(self.request.target),
-            "mode": self.request.mode,
+            "mode": str(self.request.mode),
             "iteration": str(self.iterations),
             "max_iterations": str(self.request.max_iterations),
             "tolerance": f"{self.request.tolerance:.4g}",
@@ -313,7 +205,7 @@ class TargetSession:
                 pending.action if pending else (last.action if last else np.full(self.policy.actions.size, np.nan))
             ),
             "achieved": _fmt(last.achieved if last else np.full(5, np.nan)),
-            "state": state,
+            "state": str(state),
         }
         return values
 
@@ -397,11 +289,11 @@ class TargetSession:
             self._pending = None
 
     # --- internals --------------------------------------------------------------------------
-    def _finish(self, state: str, reason: str = "") -> None:  # with self._lock held
+    def _finish(self, state: SessionState, reason: str = "") -> None:  # with self._lock held
         self._state, self._reason = state, reason
         self._pending = None
 
-    def _message(self, state: str, reason: str) -> str:
+    def _message(self, state: SessionState, reason: str) -> str:
         n, req = self.iterations, self.request
         err = f"{self.last.error:.4f}" if self.last else "n/a"
         if state == REPRODUCED:
