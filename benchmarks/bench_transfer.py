@@ -109,7 +109,8 @@ def core_plant(plant: str, rng: np.random.Generator):
         return CalibratedExactPlant(cpg, MISMATCHED)
     if plant == "realistic":
         return StreamingPlant(cpg, layout, REALISTIC, LockInEstimator, rng, reset_estimator=True)
-    from softarm_sim.twin import TwinPlant, load_params
+    from softarm_sim.twin import TwinPlant
+    from softarm_sim.twin_params import load_params
 
     return TwinPlant(cpg, layout, LockInEstimator, rng, load_params())
 
@@ -156,7 +157,8 @@ def identify_plant(
     rng = np.random.default_rng(seed + 11)
     layout = ArmLayout.uniform(1)
     if plant == "twin":
-        from softarm_sim.twin import TWIN_TRACKER, TwinArm, load_params
+        from softarm_sim.twin import TWIN_TRACKER, TwinArm
+        from softarm_sim.twin_params import load_params
 
         arm = TwinArm(layout, load_params(), TWIN_TRACKER, rng)
     elif plant == "mismatched":

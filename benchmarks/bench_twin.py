@@ -34,7 +34,8 @@ from softarm_learner.spaces import ActionSpace  # noqa: E402 (after the path set
 from softarm_sim.fidelity import KINEMATIC  # noqa: E402 (after the path set-up)
 from softarm_sim.pcc import tip_position  # noqa: E402 (after the path set-up)
 from softarm_sim.plant import ExactPlant  # noqa: E402 (after the path set-up)
-from softarm_sim.twin import Twin, TwinPlant, load_params  # noqa: E402 (after the path set-up)
+from softarm_sim.twin import Twin, TwinPlant  # noqa: E402 (after the path set-up)
+from softarm_sim.twin_params import load_params  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

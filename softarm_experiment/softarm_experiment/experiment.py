@@ -138,7 +138,8 @@ def make_plant(config: ExperimentConfig, rng: np.random.Generator) -> ExactPlant
     cpg = CPGConfig(frequency_hz=config.frequency_hz)
     if config.fidelity == "twin":  # the MuJoCo twin with its installed config/twin.yaml
         from softarm_estimator.lockin import LockInEstimator
-        from softarm_sim.twin import TwinPlant, load_params
+        from softarm_sim.twin import TwinPlant
+        from softarm_sim.twin_params import load_params
 
         return TwinPlant(cpg, config.layout, LockInEstimator, rng, load_params())
     fidelity = PRESETS[config.fidelity]

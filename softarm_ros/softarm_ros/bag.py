@@ -11,11 +11,11 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from .stamps import nanoseconds_to_seconds
 
-WRITER_VERSION = 9  # the rosbag2 metadata version Jazzy writes
+WRITER_VERSION: Final = 9  # the rosbag2 metadata version Jazzy writes
 
 
 def typestore() -> Any:

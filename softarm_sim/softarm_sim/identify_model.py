@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -65,10 +66,8 @@ def pack(p: Parameters, orient: bool) -> np.ndarray:
     lag, delay, tracker rotation and translation (and the mount, with orientations)."""
     n_mod = len(p.rest_arc)
     free_offsets = p.offsets.reshape(n_mod, 3)[:, 1:].ravel()  # tendon 1's offset is minus the others'
-    return np.concatenate(
-        [p.rest_arc, p.radius, p.gains, free_offsets, [p.lag_s, p.delay_s], p.rotvec, p.translation]
-        + ([p.mount_rotvec] if orient else [])
-    )
+    parts: list[Any] = [p.rest_arc, p.radius, p.gains, free_offsets, [p.lag_s, p.delay_s], p.rotvec, p.translation]
+    return np.concatenate(parts + ([p.mount_rotvec] if orient else []))
 
 
 def unpack(v: np.ndarray, n_mod: int) -> Parameters:

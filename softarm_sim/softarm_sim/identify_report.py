@@ -87,7 +87,7 @@ def parameter_rows(
     rows: list[tuple[str, float, float, float | None, str]] = []
     for m in range(len(p.rest_arc)):
         tag = f"[{m + 1}]" if len(p.rest_arc) > 1 else ""
-        rows.append((f"L0-b-ō{tag} m", p.rest_arc[m], se.rest_arc[m], None if truth is None else arcs_t[m], "m"))
+        rows.append((f"L0-b-ō{tag} m", p.rest_arc[m], se.rest_arc[m], None if arcs_t is None else arcs_t[m], "m"))
         rows.append(
             (
                 f"d{tag} m",
@@ -97,14 +97,12 @@ def parameter_rows(
                 "m",
             )
         )
-    for j in range(len(p.gains)):
-        rows.append(
-            (f"gain tendon_{j + 1}", p.gains[j], se.gains[j], None if truth is None else truth.calibration.gains[j], "")
-        )
-    for j in range(len(p.offsets)):
-        rows.append(
-            (f"offset tendon_{j + 1} m", p.offsets[j], se.offsets[j], None if truth is None else offs_t[j], "abs")
-        )
+    names = result.model.layout.joint_names
+    for j, name in enumerate(names):
+        true_gain = None if truth is None else truth.calibration.gains[j]
+        rows.append((f"gain {name}", p.gains[j], se.gains[j], true_gain, ""))
+    for j, name in enumerate(names):
+        rows.append((f"offset {name} m", p.offsets[j], se.offsets[j], None if offs_t is None else offs_t[j], "abs"))
     true_lag = None if truth is None else (truth.actuator_lag_s or 0.0)
     rows.append(("lag s", p.lag_s, se.lag_s, true_lag, "m"))
     rows.append(("dead time s", p.delay_s, se.delay_s, true_delay_s, "m"))

@@ -225,7 +225,8 @@ class SimNode(Node):
         self._layout = layout
         self._joint_names = layout.joint_names
         if v["fidelity"] == "twin":  # the MuJoCo twin stands in for the PCC arm (softarm_sim/twin.py)
-            from .twin import TwinArm, load_params
+            from .twin import TwinArm
+            from .twin_params import load_params
 
             if not calibration.is_identity:
                 raise ParameterError(

@@ -1,7 +1,8 @@
 """A physics twin of the tendon-driven arm in MuJoCo (docs/DESIGN.md §5, issue 8 item 1).
 
-Plain numpy + mujoco, no ROS. :func:`build_mjcf` writes an MJCF model from an
-:class:`~softarm_core.layout.ArmLayout` and a :class:`TwinParams` set (``config/twin.yaml``):
+Plain numpy + mujoco, no ROS. :func:`softarm_sim.twin_mjcf.build_mjcf` writes an MJCF model from
+an :class:`~softarm_core.layout.ArmLayout` and a :class:`~softarm_sim.twin_params.TwinParams` set
+(``config/twin.yaml``):
 
 * Each module is a chain of ``segments`` rigid links. Link k's joint sits at (k + ½)·h of the
   module (h = L0/segments), so the polygon of links is the chord polygon of a constant-curvature
@@ -33,8 +34,6 @@ import math
 import os
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,230 +44,14 @@ from softarm_cpg.network import phase_offsets
 
 from .fidelity import Fidelity, TrackerNoise
 from .plant import StreamingPlant
+from .twin_mjcf import build_mjcf
+from .twin_params import TwinParams
 
 # The tracker of a twin run unless told otherwise: the trakSTAR's default 80 Hz and the realistic
 # preset's 20 ms latency, no noise (the twin is about the arm's physics; noise is a sim_node
 # override). No actuator lag: the twin's tendon servos are its actuator dynamics.
 TWIN_TRACKER = Fidelity(tracker_rate_hz=80.0, latency_s=0.02)
 REST_SETTLE_S = 1.0  # simulated time to let a fresh twin settle under its pre-tension and gravity
-MOUNTINGS = ("standing", "hanging")
-
-
-@dataclass(frozen=True)
-class TwinParams:
-    """Physical parameters of one module (every module of the arm gets the same), SI units.
-
-    Stiffness and damping are those of the whole module (a tip moment per tip rotation for
-    bending and torsion, a force per length change for the axial spring); each of the
-    ``segments`` joints in series gets ``segments`` times that value.
-    """
-
-    segments: int = 12
-    timestep_s: float = 0.001
-    module_mass_kg: float = 0.10
-    disc_mass_kg: float = 0.005
-    tip_mass_kg: float = 0.01
-    backbone_radius_m: float = 0.01
-    bending_stiffness_nm_per_rad: float = 1.2
-    torsion_stiffness_nm_per_rad: float = 0.8
-    axial_stiffness_n_per_m: float = 1500.0
-    bending_damping_nms_per_rad: float = 0.02
-    torsion_damping_nms_per_rad: float = 0.01
-    axial_damping_ns_per_m: float = 5.0
-    tendon_stiffness_n_per_m: float = 20000.0
-    tendon_damping_ns_per_m: float = 20.0
-    tendon_max_force_n: float = 100.0
-    tendon_friction_n: float = 0.0
-    gravity_m_s2: float = 9.81
-    mounting: str = "standing"
-
-    # name -> (low, high) inclusive; what a physically sensible and numerically stable twin needs.
-    RANGES = {
-        "segments": (10, 100),
-        "timestep_s": (1e-4, 2e-3),
-        "module_mass_kg": (1e-3, 10.0),
-        "disc_mass_kg": (0.0, 1.0),
-        "tip_mass_kg": (0.0, 1.0),
-        "backbone_radius_m": (1e-4, 0.1),
-        "bending_stiffness_nm_per_rad": (1e-3, 1e3),
-        "torsion_stiffness_nm_per_rad": (1e-3, 1e3),
-        "axial_stiffness_n_per_m": (1.0, 1e6),
-        "bending_damping_nms_per_rad": (0.0, 10.0),
-        "torsion_damping_nms_per_rad": (0.0, 10.0),
-        "axial_damping_ns_per_m": (0.0, 1e4),
-        "tendon_stiffness_n_per_m": (10.0, 1e6),
-        "tendon_damping_ns_per_m": (0.0, 1e4),
-        "tendon_max_force_n": (1e-3, 1e4),
-        "tendon_friction_n": (0.0, 100.0),
-        "gravity_m_s2": (0.0, 100.0),
-    }
-
-    def __post_init__(self) -> None:
-        for name, (lo, hi) in self.RANGES.items():
-            value = getattr(self, name)
-            if name == "segments":
-                if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-                    raise ValueError(f"twin parameter segments must be an integer in [{lo}, {hi}], got {value!r}")
-                continue
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float, np.number))
-                or not math.isfinite(value)
-                or not lo <= value <= hi
-            ):
-                raise ValueError(f"twin parameter {name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
-        if self.mounting not in MOUNTINGS:
-            raise ValueError(f"twin parameter mounting must be one of {', '.join(MOUNTINGS)}, got {self.mounting!r}")
-
-    @classmethod
-    def from_dict(cls, values: Any, source: str = "twin parameters") -> TwinParams:
-        """Every field required, no unknown keys: a twin file states all of its physics."""
-        if not isinstance(values, dict):
-            raise ValueError(f"{source}: expected a mapping of twin parameters, got {type(values).__name__}")
-        names = [f.name for f in fields(cls)]
-        missing = [n for n in names if n not in values]
-        if missing:
-            raise ValueError(f"{source}: missing twin parameter(s) {', '.join(missing)}")
-        unknown = sorted(set(values) - set(names))
-        if unknown:
-            raise ValueError(f"{source}: unknown twin parameter(s) {', '.join(map(str, unknown))}")
-        try:
-            return cls(**{n: values[n] for n in names})
-        except ValueError as e:
-            raise ValueError(f"{source}: {e}") from None
-
-
-def default_params_path() -> Path:
-    """The installed share/softarm_sim/config/twin.yaml (prefix/lib/python3.x/site-packages/
-    softarm_sim/twin.py -> prefix/share), else the source tree's config/twin.yaml."""
-    here = Path(__file__)
-    installed = here.parents[4] / "share" / "softarm_sim" / "config" / "twin.yaml" if len(here.parents) > 4 else None
-    if installed is not None and installed.is_file():
-        return installed
-    return here.resolve().parent.parent / "config" / "twin.yaml"
-
-
-def load_params(path: str | os.PathLike | None = None) -> TwinParams:
-    """Read a twin YAML file (None: the installed default); ValueError naming what is wrong."""
-    import yaml
-
-    p = Path(path) if path else default_params_path()
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ValueError(f"cannot read twin parameters {p}: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ValueError(f"twin parameters {p} are not valid YAML: {e}") from None
-    return TwinParams.from_dict(data, str(p))
-
-
-# --- the model --------------------------------------------------------------------------------
-def _f(x: float) -> str:
-    return f"{x:.9g}"
-
-
-def build_mjcf(layout: ArmLayout | ModuleGeometry, params: TwinParams) -> str:
-    """The MJCF text of the twin; names: ``m{m}_s{k}`` links, ``tendon_{j}`` tendons and their
-    ``tendon_{j}`` actuators, ``tip`` site."""
-    layout = as_layout(layout)
-    p = params
-    n = p.segments
-    g = -p.gravity_m_s2 if p.mounting == "standing" else p.gravity_m_s2
-    angles = layout.actuator_angles
-    t_per = int(layout.tendons_per_module)
-    seg_mass = p.module_mass_kg / n
-    body_open: list[str] = []
-    depth = 0
-    sites: dict[int, list[str]] = {}  # tendon index (0-based) -> site names in order
-
-    def disc_sites(module: int, disc: int, geom: ModuleGeometry) -> str:
-        out = []
-        for i, beta in enumerate(angles):
-            name = f"m{module + 1}_d{disc}_t{i + 1}"
-            sites.setdefault(module * t_per + i, []).append(name)
-            x, y = geom.actuator_radius * math.cos(beta), geom.actuator_radius * math.sin(beta)
-            out.append(f'<site name="{name}" pos="{_f(x)} {_f(y)} 0" size="0.002"/>')
-        return "".join(out)
-
-    kb, kt, ka = (n * p.bending_stiffness_nm_per_rad, n * p.torsion_stiffness_nm_per_rad, n * p.axial_stiffness_n_per_m)
-    cb, ct, ca = (n * p.bending_damping_nms_per_rad, n * p.torsion_damping_nms_per_rad, n * p.axial_damping_ns_per_m)
-    # One "ball joint" = bend about x, bend about y, twist about z, then the axial slide.
-    joint_specs = (
-        ("bx", "hinge", "1 0 0", kb, cb),
-        ("by", "hinge", "0 1 0", kb, cb),
-        ("tw", "hinge", "0 0 1", kt, ct),
-        ("ax", "slide", "0 0 1", ka, ca),
-    )
-    # The first module's base disc is fixed to the world.
-    world_sites = ""
-    for m, geom in enumerate(layout.modules):
-        h = geom.rest_length / n
-        disc_r = 1.25 * geom.actuator_radius
-        # The base disc and the backbone stub up to the first joint (massless: drawn only).
-        base = (
-            disc_sites(m, 0, geom) + f'<geom type="capsule" fromto="0 0 0 0 0 {_f(0.5 * h)}" '
-            f'size="{_f(p.backbone_radius_m)}" mass="0" rgba="0.85 0.45 0.2 1"/>'
-        )
-        if m == 0:
-            world_sites = (
-                f'<geom name="base_disc" type="cylinder" size="{_f(disc_r)} 0.002" rgba="0.3 0.3 0.3 1"/>' + base
-            )
-        else:  # module m's tendons start on module m − 1's tip disc
-            body_open[-1] = body_open[-1].replace("<!--tipsites-->", base)
-        for k in range(n):
-            last = k == n - 1
-            # Link k: from joint k at (k + 1/2)h to joint k + 1 (the last one: to the tip, h/2).
-            if k == 0:  # the first joint sits h/2 above the module's base (the parent's tip)
-                pos_z = 0.5 * h + (0.5 * layout.modules[m - 1].rest_length / n if m else 0.0)
-            else:
-                pos_z = h
-            length = 0.5 * h if last else h
-            disc_mass = p.disc_mass_kg + (p.tip_mass_kg if last and m == layout.n_modules - 1 else 0.0)
-            joints = "".join(
-                f'<joint name="m{m + 1}_s{k + 1}_{name}" type="{kind}" axis="{axis}" stiffness="{_f(stiff)}" '
-                f'damping="{_f(damp)}"/>'
-                for name, kind, axis, stiff, damp in joint_specs
-            )
-            geoms = (
-                f'<geom type="capsule" fromto="0 0 0 0 0 {_f(length)}" '
-                f'size="{_f(p.backbone_radius_m)}" mass="{_f(seg_mass)}" rgba="0.85 0.45 0.2 1"/>'
-            )
-            # The disc midway between this joint and the next (the tip disc on the last link).
-            disc = (
-                f'<body name="m{m + 1}_disc{k + 1}" pos="0 0 {_f(0.5 * h)}">'
-                f'<geom type="cylinder" size="{_f(disc_r)} 0.002" mass="{_f(max(disc_mass, 1e-6))}" '
-                f'rgba="0.8 0.8 0.85 0.3"/>{disc_sites(m, k + 1, geom)}'
-                + ('<site name="tip" size="0.004" rgba="1 0 0 1"/>' if last and m == layout.n_modules - 1 else "")
-                + ("<!--tipsites-->" if last else "")
-                + "</body>"
-            )
-            body_open.append(f'<body name="m{m + 1}_s{k + 1}" pos="0 0 {_f(pos_z)}">{joints}{geoms}{disc}')
-            depth += 1
-    chain = "".join(body_open).replace("<!--tipsites-->", "") + "</body>" * depth
-    tendons, actuators = [], []
-    for j in range(layout.n_tendons):
-        geom = layout.modules[j // t_per]
-        path = "".join(f'<site site="{s}"/>' for s in sites[j])
-        tendons.append(
-            f'<spatial name="tendon_{j + 1}" width="0.0015" rgba="0.1 0.3 0.9 1" '
-            f'frictionloss="{_f(p.tendon_friction_n)}">{path}</spatial>'
-        )
-        lo = geom.rest_length - geom.bias - 0.5 * geom.rest_length
-        actuators.append(
-            f'<position name="tendon_{j + 1}" tendon="tendon_{j + 1}" kp="{_f(p.tendon_stiffness_n_per_m)}" '
-            f'kv="{_f(p.tendon_damping_ns_per_m)}" forcelimited="true" forcerange="{_f(-p.tendon_max_force_n)} 0" '
-            f'ctrllimited="true" ctrlrange="{_f(lo)} {_f(geom.rest_length)}"/>'
-        )
-    return (
-        '<mujoco model="softarm_twin">'
-        f'<option timestep="{_f(p.timestep_s)}" gravity="0 0 {_f(g)}" integrator="implicitfast">'
-        '<flag contact="disable"/></option>'
-        '<visual><global offwidth="800" offheight="800"/></visual>'
-        f'<worldbody><light pos="0.5 -0.5 1.2" dir="-0.4 0.4 -1"/>{world_sites}{chain}</worldbody>'
-        f"<tendon>{''.join(tendons)}</tendon><actuator>{''.join(actuators)}</actuator></mujoco>"
-    )
 
 
 class Twin:

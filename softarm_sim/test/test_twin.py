@@ -14,14 +14,9 @@ from softarm_core.layout import ArmLayout  # noqa: E402 (after the skip)
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_estimator.lockin import LockInEstimator  # noqa: E402
 from softarm_sim.pcc import tip_position  # noqa: E402
-from softarm_sim.twin import (  # noqa: E402
-    Twin,
-    TwinArm,
-    TwinParams,
-    TwinPlant,
-    build_mjcf,
-    load_params,
-)
+from softarm_sim.twin import Twin, TwinArm, TwinPlant  # noqa: E402
+from softarm_sim.twin_mjcf import build_mjcf  # noqa: E402
+from softarm_sim.twin_params import TwinParams, load_params  # noqa: E402
 
 pytestmark = pytest.mark.unit
 
