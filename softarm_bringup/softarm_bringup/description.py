@@ -36,9 +36,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from softarm_sim.fidelity import PRESETS
+
 NAMESPACE = "/softarm"
 RIG_NAMES = ("sim", "emulated", "real")
 DEFAULT_POLICY = Path("runs/policy/policy.npz")
+# How softarm-demo trains the default policy when it is missing: the quick budget (seconds of CPU),
+# with the actors first fitted by least squares to the workspace trials, which on that budget
+# generalises better than CACLA with hindsight alone. softarm-experiment's own default stays the
+# paper's protocol.
+DEFAULT_TRAIN_ARGS = "--quick --init workspace"
+# sim_node's back ends (its ``fidelity`` parameter): the PCC simulator's presets, or the MuJoCo twin.
+SIM_FIDELITIES = (*PRESETS, "twin")
 
 
 class RigError(RuntimeError):
@@ -101,7 +110,7 @@ class RigConfig:
     policy_file: Path | None = DEFAULT_POLICY
     save_file: Path | None = None  # where the learner saves a policy it changed (None: policy_file)
     frequency_hz: float = 1.0  # CPG and estimator must agree
-    fidelity: str = "kinematic"  # sim rig
+    fidelity: str = "kinematic"  # sim rig: one of SIM_FIDELITIES
     seed: int = 0  # simulator noise and learner exploration
     modules: int = 1  # arm modules in series, three tendons each (every node sized by it agrees)
     # The learner reads features at most this often (stamp time): per pose (0) would be 1000
@@ -127,6 +136,9 @@ class RigConfig:
         """The rig's nodes to start, in start order."""
         if self.rig not in RIGS:
             raise ValueError(f"unknown rig {self.rig!r} (rigs: {', '.join(RIG_NAMES)})")
+        if self.rig == "sim" and self.fidelity not in SIM_FIDELITIES:
+            # sim_node would refuse it only once started; say so before anything starts.
+            raise ValueError(f"unknown fidelity {self.fidelity!r} (fidelities: {', '.join(SIM_FIDELITIES)})")
         names = RIGS[self.rig] + (("marker_node",) if self.markers else ())
         if self.nodes is None:
             return names
@@ -311,7 +323,8 @@ RIG_ARGUMENTS: dict[str, tuple[str, ...]] = {
 ARGUMENT_HELP: dict[str, str] = {
     "time_scale": "sim seconds per wall second (sim_node publishes /clock, the others use_sim_time); "
     "0 = real time on the wall clock",
-    "fidelity": "simulator preset: kinematic | realistic",
+    "fidelity": "simulator back end: kinematic (the paper's PCC simulator) | realistic (PCC with actuator lag, "
+    "tracker latency and noise) | twin (the MuJoCo physics twin in place of the PCC arm)",
     "modules": "arm modules in series, three tendons each (sim_node, the emulator, motor_node, cpg_node and "
     "learner_node are sized by it)",
     "seed": "simulator noise and learner exploration seed",
