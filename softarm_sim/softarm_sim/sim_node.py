@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -48,7 +48,6 @@ from softarm_ros.contract import CLOCK, CPG_COMMAND, JOINT_STATES, SIM_RESET, TO
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node
 from softarm_ros.params import (
-    Param,
     ParameterError,
     accept_integers_for_doubles,
     declare_parameters,
@@ -63,9 +62,13 @@ from softarm_ros.stamps import (
 )
 
 from .arm import SimulatedArm
-from .calibration import GEOMETRY_PARAMS, LISTS, ArmCalibration, SimModel
+from .calibration import ArmCalibration, SimModel
 from .command_track import CommandTrack
 from .fidelity import PRESETS, Fidelity
+from .sim_node_params import CALIBRATION_PARAMS, PARAMS
+
+if TYPE_CHECKING:
+    from .twin import TwinArm
 
 FIDELITY_FIELDS = [f.name for f in fields(Fidelity)]
 STATUS_PERIOD_S = 10.0  # wall seconds between progress log lines
@@ -73,124 +76,6 @@ STATUS_PERIOD_S = 10.0  # wall seconds between progress log lines
 # is best effort (rclpy's TimeSource), so one lost message must not stall the lock-step.
 CLOCK_RESEND_S = 0.02
 MAX_LEAD_S = 1.0  # commands stamped further ahead of this node's clock are refused
-
-_FIDELITY_DOCS = {
-    "actuator_lag_s": "first-order lag time constant of each tendon actuator, s",
-    "latency_s": "delay from a tip pose to its tracker sample being published, s",
-    "tracker_rate_hz": "tracker sample rate (0 = one sample per sim step), Hz",
-    "noise_std_m": "white position noise per axis (std), m",
-    "bias_std_m": "slowly varying position bias per axis (std), m",
-    "bias_tau_s": "time constant of the bias drift, s",
-    "quantization_m": "position quantisation step (0 = none), m",
-}
-
-PARAMS = [
-    Param(
-        "modules",
-        1,
-        "modules of the arm in series (three tendons each; joint names tendon_1..tendon_3N); "
-        "the geometry below applies to every module unless module_* lists it per module",
-        (1, 100),
-        read_only=True,
-    ),
-    Param("rest_length", 0.25, "module rest length L0, m", (0.01, 10.0), read_only=True),
-    Param("actuator_radius", 0.05, "actuator distance d from the backbone, m", (0.001, 1.0), read_only=True),
-    Param("bias", 0.01, "fixed bias shortening b of every actuator, m", (0.0, 10.0), read_only=True),
-    # A mismatched arm (softarm_sim/calibration.py; softarm-identify writes these): unset = nominal.
-    Param(
-        "module_rest_length",
-        Parameter.Type.DOUBLE_ARRAY,
-        "L0 of each module, N values, m (unset: rest_length for every module)",
-        read_only=True,
-    ),
-    Param(
-        "module_actuator_radius",
-        Parameter.Type.DOUBLE_ARRAY,
-        "d of each module, N values, m (unset: actuator_radius for every module)",
-        read_only=True,
-    ),
-    Param(
-        "module_bias",
-        Parameter.Type.DOUBLE_ARRAY,
-        "b of each module, N values, m (unset: bias for every module)",
-        read_only=True,
-    ),
-    Param(
-        "tendon_gains",
-        Parameter.Type.DOUBLE_ARRAY,
-        "per tendon, 3N values: the arm bends under "
-        "gain*x + offset of the motor position x (joint_states reports x) (unset: 1.0 each)",
-        read_only=True,
-    ),
-    Param(
-        "tendon_offsets",
-        Parameter.Type.DOUBLE_ARRAY,
-        "per tendon, 3N values, m: see tendon_gains (unset: 0.0 each)",
-        read_only=True,
-    ),
-    Param(
-        "tracker_translation",
-        Parameter.Type.DOUBLE_ARRAY,
-        "x, y, z of softarm_base in the tracker frame, "
-        "m: poses are published as the tracker sees them, p_tracker = R p + t (unset: 0, 0, 0)",
-        read_only=True,
-    ),
-    Param(
-        "tracker_rpy_deg",
-        Parameter.Type.DOUBLE_ARRAY,
-        "roll, pitch, yaw of softarm_base in the tracker frame, deg, R = Rz(yaw) Ry(pitch) Rx(roll) (unset: 0, 0, 0)",
-        read_only=True,
-    ),
-    Param(
-        "fidelity",
-        "kinematic",
-        f"fidelity preset: {' | '.join(PRESETS)} | twin (the MuJoCo physics twin in "
-        "place of the PCC arm: 80 Hz tracker, 20 ms latency, no noise); the *_s/*_m/*_hz parameters below "
-        "override single effects",
-        read_only=True,
-    ),
-    Param(
-        "twin_params",
-        "",
-        "with fidelity twin: the twin's physical parameters, a YAML file ('' = the "
-        "installed share/softarm_sim/config/twin.yaml)",
-        read_only=True,
-    ),
-    *(
-        Param(n, Parameter.Type.DOUBLE, f"{doc} (unset: from the preset)", (0.0, 1e6), read_only=True)
-        for n, doc in _FIDELITY_DOCS.items()
-    ),
-    Param("seed", -1, "random seed of the tracker noise (< 0: fresh entropy)", (-1, 2**31 - 1), read_only=True),
-    Param("frame_id", "softarm_base", "frame of the published pose", read_only=True),
-    Param("min_tendon", 0.0, "commands are clamped to [min_tendon, max_tendon], m", (-1.0, 1.0), read_only=True),
-    Param("max_tendon", 0.06, "commands are clamped to [min_tendon, max_tendon], m", (0.0, 1.0), read_only=True),
-    Param(
-        "command_delay_s",
-        0.1,
-        "the arm follows each command this long after its stamp; with "
-        "sync_to_command also how far the CPG may lag the clock (> CPG period + step_s), s",
-        (0.0, 1.0),
-        read_only=True,
-    ),
-    Param(
-        "step_s", 0.01, "simulation step: joint_states period and sim clock increment, s", (1e-4, 1.0), read_only=True
-    ),
-    Param("publish_clock", False, "own simulated time and publish /clock (others: use_sim_time:=true)", read_only=True),
-    Param("time_scale", 1.0, "with publish_clock: sim seconds per wall second (an upper bound)", (0.01, 1000.0)),
-    Param(
-        "sync_to_command", True, "with publish_clock: lock-step with cpg/command (see command_delay_s)", read_only=True
-    ),
-    Param(
-        "sync_timeout_s",
-        0.5,
-        "with publish_clock: wall time to wait for a command before the clock runs free, s",
-        (0.001, 60.0),
-        read_only=True,
-    ),
-]
-
-
-CALIBRATION_PARAMS = ("modules", *GEOMETRY_PARAMS, *sorted(LISTS))
 
 
 def _describe(c: ArmCalibration) -> str:
@@ -208,7 +93,6 @@ class SimNode(Node):
         v = declare_parameters(self, PARAMS)
         try:
             model = SimModel.from_parameters({n: v[n] for n in CALIBRATION_PARAMS})
-            layout, calibration = model.layout, model.calibration
             fidelity = self._fidelity(v)
         except ValueError as e:
             raise ParameterError(str(e)) from e
@@ -221,28 +105,10 @@ class SimNode(Node):
         self._publish_clock: bool = v["publish_clock"]
         self._sync: bool = v["publish_clock"] and v["sync_to_command"]
         self._sync_timeout = v["sync_timeout_s"]
+        self._layout = model.layout
+        self._joint_names = model.layout.joint_names
         rng = np.random.default_rng(None if v["seed"] < 0 else v["seed"])
-        self._layout = layout
-        self._joint_names = layout.joint_names
-        if v["fidelity"] == "twin":  # the MuJoCo twin stands in for the PCC arm (softarm_sim/twin.py)
-            from .twin import TwinArm
-            from .twin_params import load_params
-
-            if not calibration.is_identity:
-                raise ParameterError(
-                    "tendon_gains, tendon_offsets and the tracker frame apply to the PCC arm, not to fidelity twin"
-                )
-            try:
-                twin = load_params(v["twin_params"] or None)
-                self._arm = TwinArm(layout, twin, fidelity, rng)
-            except ValueError as e:
-                raise ParameterError(str(e)) from e
-            self.get_logger().info(
-                f"twin: {v['twin_params'] or 'installed config/twin.yaml'}, {twin.segments} "
-                f"segments per module, timestep {twin.timestep_s * 1e3:g} ms, {twin.mounting}"
-            )
-        else:
-            self._arm = SimulatedArm(layout, fidelity, rng, calibration)
+        self._arm = self._make_arm(v, model, fidelity, rng)
         self._track = CommandTrack()
         self._last_tendons: np.ndarray | None = None
         self._last_t = 0.0
@@ -254,17 +120,7 @@ class SimNode(Node):
         self._sub = self.create_subscription(JointState, CPG_COMMAND, self._on_command, TOPIC_QOS)
         self._reset_srv = self.create_service(Trigger, SIM_RESET, self._on_reset)
         if self._publish_clock:
-            self._clock_pub = self.create_publisher(ClockMsg, CLOCK, TOPIC_QOS)
-            self._sim_ns = 0
-            self._synced = False
-            self._wait_start: float | None = None
-            self._last_clock_sent = 0.0
-            self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self._stats = _ClockStats(time.monotonic(), 0)
-            self._timer = None
-            self._set_time_scale(v["time_scale"])
-            # Wakes a blocked lock-step to re-send /clock and to notice the timeout.
-            self._watchdog = self.create_timer(CLOCK_RESEND_S, self._pump, clock=self._steady)
+            self._start_sim_clock(v["time_scale"])
         else:
             self._timer = self.create_timer(v["step_s"], self._realtime_step)
         clock = (
@@ -274,11 +130,49 @@ class SimNode(Node):
             else "real time on the node clock"
         )
         self.get_logger().info(
-            f"sim_node: {v['fidelity']} {fidelity}, {layout.describe()}, {_describe(calibration)}, "
+            f"sim_node: {v['fidelity']} {fidelity}, {model.layout.describe()}, {_describe(model.calibration)}, "
             f"step {v['step_s']:g} s, command delay "
             f"{self._delay:g} s, {clock}; publishing {self._pose_pub.topic_name} ({self._frame_id}), "
             f"{self._joint_pub.topic_name}"
         )
+
+    def _make_arm(
+        self, v: dict, model: SimModel, fidelity: Fidelity, rng: np.random.Generator
+    ) -> SimulatedArm | TwinArm:
+        """The PCC arm of the model, or with ``fidelity: twin`` the MuJoCo twin in its place."""
+        if v["fidelity"] != "twin":
+            return SimulatedArm(model.layout, fidelity, rng, model.calibration)
+        from .twin import TwinArm
+        from .twin_params import load_params
+
+        if not model.calibration.is_identity:
+            raise ParameterError(
+                "tendon_gains, tendon_offsets and the tracker frame apply to the PCC arm, not to fidelity twin"
+            )
+        try:
+            twin = load_params(v["twin_params"] or None)
+            arm = TwinArm(model.layout, twin, fidelity, rng)
+        except ValueError as e:
+            raise ParameterError(str(e)) from e
+        self.get_logger().info(
+            f"twin: {v['twin_params'] or 'installed config/twin.yaml'}, {twin.segments} "
+            f"segments per module, timestep {twin.timestep_s * 1e3:g} ms, {twin.mounting}"
+        )
+        return arm
+
+    def _start_sim_clock(self, time_scale: float) -> None:
+        """Own the sim time: /clock, the wall-paced step timer and the lock-step's watchdog."""
+        self._clock_pub = self.create_publisher(ClockMsg, CLOCK, TOPIC_QOS)
+        self._sim_ns = 0
+        self._synced = False
+        self._wait_start: float | None = None
+        self._last_clock_sent = 0.0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._stats = _ClockStats(time.monotonic(), 0)
+        self._timer = None
+        self._set_time_scale(time_scale)
+        # Wakes a blocked lock-step to re-send /clock and to notice the timeout.
+        self._watchdog = self.create_timer(CLOCK_RESEND_S, self._pump, clock=self._steady)
 
     @staticmethod
     def _fidelity(v: dict) -> Fidelity:
