@@ -224,61 +224,57 @@ class DynamixelEmulator(PtyDevice):
         p = pkt.params
         now = time.monotonic()
         if pkt.instruction == dp.SYNC_READ and pkt.dxl_id == dp.BROADCAST_ID and len(p) >= 5:
-            addr, length = (
-                int.from_bytes(p[0:2], "little"),
-                int.from_bytes(p[2:4], "little"),
+            self._sync_read(p, now)
+        elif pkt.instruction == dp.SYNC_WRITE and pkt.dxl_id == dp.BROADCAST_ID and len(p) >= 4:
+            self._sync_write(p, now)
+        else:
+            targets = (
+                list(self.servos.values())
+                if pkt.dxl_id == dp.BROADCAST_ID
+                else ([self.servos[pkt.dxl_id]] if pkt.dxl_id in self.servos else [])
             )
-            for dxl_id in p[4:]:
-                if dxl_id in self.servos:
-                    self.servos[dxl_id].heard(now)
-                    self._answer_read(self.servos[dxl_id], addr, length)
+            for servo in targets:
+                self._instruction(servo, pkt, now)
+
+    def _sync_read(self, p: bytes, now: float) -> None:
+        addr, length = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
+        for dxl_id in p[4:]:
+            if dxl_id in self.servos:
+                self.servos[dxl_id].heard(now)
+                self._answer_read(self.servos[dxl_id], addr, length)
+
+    def _sync_write(self, p: bytes, now: float) -> None:
+        addr, length = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
+        chunk = 1 + length
+        for k in range(4, len(p) - chunk + 1, chunk):
+            servo = self.servos.get(p[k])
+            if servo is not None:
+                servo.heard(now)
+                servo.write(addr, p[k + 1 : k + chunk])  # no status packet for sync write
+        self._log_goal_write(addr, length)
+
+    def _instruction(self, servo: Servo, pkt: dp.Packet, now: float) -> None:
+        """PING, READ or WRITE addressed to ``servo`` (itself or by broadcast)."""
+        p = pkt.params
+        servo.heard(now)
+        err = self._take_pending_error(servo)
+        if err:
+            self._reply(servo, err)
             return
-        if pkt.instruction == dp.SYNC_WRITE and pkt.dxl_id == dp.BROADCAST_ID and len(p) >= 4:
-            addr, length = (
-                int.from_bytes(p[0:2], "little"),
-                int.from_bytes(p[2:4], "little"),
-            )
-            chunk = 1 + length
-            for k in range(4, len(p) - chunk + 1, chunk):
-                servo = self.servos.get(p[k])
-                if servo is not None:
-                    servo.heard(now)
-                    servo.write(addr, p[k + 1 : k + chunk])  # no status packet for sync write
-            self._log_goal_write(addr, length)
-            return
-        targets = (
-            list(self.servos.values())
-            if pkt.dxl_id == dp.BROADCAST_ID
-            else ([self.servos[pkt.dxl_id]] if pkt.dxl_id in self.servos else [])
-        )
-        for servo in targets:
-            servo.heard(now)
-            err = self._take_pending_error(servo)
-            if err:
+        if pkt.instruction == dp.PING:
+            self._reply(servo, 0, servo.read(dp.ADDR_MODEL_NUMBER, 2)[1] + bytes((servo.table[6],)))
+        elif pkt.instruction == dp.READ and len(p) == 4:
+            self._answer_read(servo, int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little"))
+        elif pkt.instruction == dp.WRITE and len(p) >= 3:
+            addr = int.from_bytes(p[0:2], "little")
+            err = servo.write(addr, p[2:])
+            self.writes.append((now, servo.dxl_id, addr, bytes(p[2:]), err))
+            del self.writes[:-10000]
+            if pkt.dxl_id != dp.BROADCAST_ID:
                 self._reply(servo, err)
-                continue
-            if pkt.instruction == dp.PING:
-                self._reply(
-                    servo,
-                    0,
-                    servo.read(dp.ADDR_MODEL_NUMBER, 2)[1] + bytes((servo.table[6],)),
-                )
-            elif pkt.instruction == dp.READ and len(p) == 4:
-                self._answer_read(
-                    servo,
-                    int.from_bytes(p[0:2], "little"),
-                    int.from_bytes(p[2:4], "little"),
-                )
-            elif pkt.instruction == dp.WRITE and len(p) >= 3:
-                addr = int.from_bytes(p[0:2], "little")
-                err = servo.write(addr, p[2:])
-                self.writes.append((now, servo.dxl_id, addr, bytes(p[2:]), err))
-                del self.writes[:-10000]
-                if pkt.dxl_id != dp.BROADCAST_ID:
-                    self._reply(servo, err)
-                self._log_goal_write(addr, len(p) - 2)
-            elif pkt.dxl_id != dp.BROADCAST_ID:
-                self._reply(servo, dp.ERR_INSTRUCTION)
+            self._log_goal_write(addr, len(p) - 2)
+        elif pkt.dxl_id != dp.BROADCAST_ID:
+            self._reply(servo, dp.ERR_INSTRUCTION)
 
     def _answer_read(self, servo: Servo, addr: int, length: int) -> None:
         err = self._take_pending_error(servo)
