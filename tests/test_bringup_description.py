@@ -22,8 +22,16 @@ from typing import Any
 import pytest
 
 import helpers
-from softarm_bringup import bringup
-from softarm_bringup.description import NAMESPACE, RIG_ARGUMENTS, RIGS, ShareFile, node_commands
+from softarm_bringup import bringup, demo
+from softarm_bringup.description import (
+    NAMESPACE,
+    RIG_ARGUMENTS,
+    RIGS,
+    SIM_FIDELITIES,
+    RigConfig,
+    ShareFile,
+    node_commands,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -301,3 +309,53 @@ def test_emulator_reads_the_drivers_parameter_files(launch_stand_ins: None) -> N
     assert args[args.index("--tracker-params") + 1] == tracker[4]
     assert args[args.index("--dynamixel-link") + 1] == motor[5]["port"][1]
     assert args[args.index("--trakstar-link") + 1] == tracker[5]["port"][1]
+
+
+# ------------------------------------------------------------------- simulator back ends
+
+
+@pytest.mark.parametrize("fidelity", SIM_FIDELITIES)
+def test_every_back_end_is_one_argument_away(fidelity: str, launch_stand_ins: None) -> None:
+    """fidelity:=X in the launch file and --fidelity X of softarm-bringup start the same sim_node."""
+    _, launched = run_launch_file("sim", {"fidelity": fidelity})
+    assert launched == bringup_commands("sim", ["--fidelity", fidelity])
+    assert launched[0][2] == "sim_node" and launched[0][5]["fidelity"] == ("str", fidelity)
+
+
+def test_the_fidelity_help_names_every_back_end(launch_stand_ins: None) -> None:
+    description = load_launch_file(LAUNCH_DIR / LAUNCH_FILES["sim"]).generate_launch_description()
+    (argument,) = [e for e in description.entities if isinstance(e, DeclareLaunchArgument) and e.name == "fidelity"]
+    assert all(name in argument.kwargs["description"] for name in SIM_FIDELITIES), argument.kwargs
+    for parser in (bringup.build_parser(), demo.build_parser()):
+        (option,) = [a for a in parser._actions if a.dest == "fidelity"]
+        assert tuple(option.choices) == SIM_FIDELITIES, parser.prog
+        assert option.default == RigConfig().fidelity and all(name in option.help for name in SIM_FIDELITIES)
+
+
+def test_sim_node_takes_every_back_end_offered() -> None:
+    from softarm_sim.sim_node import FIDELITY_FIELDS, SimNode
+
+    for name in SIM_FIDELITIES:
+        SimNode._fidelity({"fidelity": name, **dict.fromkeys(FIDELITY_FIELDS)})  # raises on an unknown one
+    with pytest.raises(ValueError, match="unknown fidelity"):
+        RigConfig(fidelity="pcc").node_names()  # refused before anything starts
+
+
+@pytest.mark.parametrize("fidelity", SIM_FIDELITIES)
+def test_the_demo_starts_sim_node_as_bringup_does(fidelity: str) -> None:
+    """softarm-demo --fidelity X passes X through to its rig: the same sim_node command as
+    softarm-bringup --fidelity X with the demo's seed and modules."""
+    args = demo.build_parser().parse_args(["--fidelity", fidelity, "--seed", "4", "--modules", "2"])
+    config = demo.rig_config(args, Path("/tmp/softarm-test/policy.npz"), 1.0)
+    demo_sim = [c for c in node_commands(config) if c.name == "sim_node"]
+    assert [(c.name, c.parameters) for c in demo_sim] == [
+        (c.name, c.parameters)
+        for c in node_commands(
+            bringup.config_from_args(
+                bringup.build_parser().parse_args(["--fidelity", fidelity, "--seed", "4", "--modules", "2"])
+            )
+        )
+        if c.name == "sim_node"
+    ]
+    assert demo_sim[0].parameters["fidelity"] == fidelity
+    assert demo.build_parser().parse_args([]).fidelity == "kinematic"
