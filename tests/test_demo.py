@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
 import signal
 import subprocess
 from dataclasses import dataclass
@@ -90,6 +91,15 @@ def test_every_option_has_help() -> None:
     for parser in (demo.build_parser(), bringup.build_parser()):
         undocumented = [a.dest for a in parser._actions if not a.help]
         assert not undocumented, f"{parser.prog}: options without help: {undocumented}"
+
+
+def test_the_default_policy_is_trained_with_the_workspace_fit() -> None:
+    """softarm-demo's own training options are ones softarm-experiment takes, with --init workspace."""
+    from softarm_experiment.cli import build_parser as experiment_parser
+
+    train_args = demo.build_parser().parse_args([]).train_args
+    options = experiment_parser().parse_args(shlex.split(train_args))
+    assert options.quick and options.init == "workspace"
 
 
 def test_demo_trains_reproduces_learns_and_reports(demo_run: DemoRun) -> None:

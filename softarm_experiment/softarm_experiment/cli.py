@@ -28,7 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Reproduce the simulation experiment of 'Periodic movement learning in a soft-robotic "
         "arm' (§IV-A): build the workspace dataset SD from random CPG actions, split it 9:1, train CACLA "
         "on SD1, then measure repeatability (SD1) and generalisation (SD2). Writes metrics.json, the "
-        "policy, the datasets and PNG plots to --out.",
+        "policy, the datasets and PNG plots to --out. The defaults are the paper's protocol, since this is "
+        "its reproduction (with hindsight relabelling unless --no-hindsight); options that generalise better "
+        "stay opt-in (softarm-demo trains its policy with --quick --init workspace).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("runs/experiment"), help="output directory")
