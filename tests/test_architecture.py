@@ -25,8 +25,6 @@ MAX_FUNCTION_LINES = 60
 # taken out.
 FILE_ALLOWLIST = {
     "benchmarks/bench_transfer.py",
-    "softarm_bringup/softarm_bringup/bringup.py",
-    "softarm_bringup/softarm_bringup/demo.py",
     "softarm_drivers/softarm_drivers/motor_node.py",
     "softarm_experiment/softarm_experiment/experiment.py",
     "softarm_learner/softarm_learner/learner_node.py",
@@ -44,9 +42,6 @@ FUNCTION_ALLOWLIST = {
     "benchmarks/bench_transfer.py::graph_sessions",
     "benchmarks/bench_transfer.py::main",
     "benchmarks/bench_twin.py::main",
-    "softarm_bringup/softarm_bringup/bringup.py::build_parser",
-    "softarm_bringup/softarm_bringup/demo.py::build_parser",
-    "softarm_bringup/softarm_bringup/demo.py::run",
     "softarm_drivers/softarm_drivers/motor_node.py::MotorNode.__init__",
     "softarm_experiment/softarm_experiment/cli.py::build_parser",
     "softarm_learner/softarm_learner/learner_node.py::LearnerNode.__init__",
