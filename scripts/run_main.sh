@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job: set up whatever is missing, then run softarm-demo: train a policy if
-# runs/policy/policy.npz is missing (softarm-experiment --quick), bring up the simulated rig
+# runs/policy/policy.npz is missing (softarm-experiment --quick --init workspace), bring up the simulated rig
 # (four ROS 2 nodes on sim time), reproduce held-out targets through learner/set_target, learn
 # one a little, and write runs/demo/ (summary.json, trajectories.npz, PNGs, bag/, logs/).
 # usage: bash scripts/run_main.sh [softarm-demo options...]   e.g. --targets 8, --retrain, --help
