@@ -4,7 +4,8 @@
 
 sim_node, cpg_node, estimator_node and learner_node in /softarm with their packages' YAML;
 time_scale > 0 runs the graph on the simulator's /clock (use_sim_time elsewhere), 0 on the wall
-clock. The nodes, parameters and defaults come from softarm_bringup.description, the same as
+clock; fidelity:=kinematic|realistic|twin picks the simulator's back end (twin: the MuJoCo physics
+twin). The nodes, parameters and defaults come from softarm_bringup.description, the same as
 `softarm-bringup --rig sim` (tests/test_bringup_description.py checks that they agree);
 `ros2 launch ... --show-args` lists the arguments.
 """
