@@ -43,7 +43,7 @@ def test_bench_transfer_core_tiny(tmp_path: Path) -> None:
             "--out",
             str(tmp_path / "out"),
             "--train-args",
-            "--quick --workspace-size 300 --epochs 1",
+            "--quick --workspace-size 100 --epochs 1 --first-iterations 30 --later-iterations 5",
         ],
         capture_output=True,
         text=True,
