@@ -115,25 +115,10 @@ def policy_file(experiment: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def one_module_policy(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, env: dict[str, str]) -> Path:
-    """A valid one-module policy file (quality irrelevant: it must only be refused)."""
-    out = run_experiment(
-        install_dir,
-        env,
-        tmp_path_factory.mktemp("one_module"),
-        "--modules",
-        "1",
-        "--workspace-size",
-        "60",
-        "--epochs",
-        "1",
-        "--first-iterations",
-        "2",
-        "--later-iterations",
-        "1",
-    )
-    assert Policy.load(out / "policy.npz").layout.n_modules == 1
-    return out / "policy.npz"
+def one_module_policy(trained: Path) -> Path:
+    """A valid one-module policy file (the session's, tests/conftest.py: it must only be refused)."""
+    assert Policy.load(trained / "policy.npz").layout.n_modules == 1
+    return trained / "policy.npz"
 
 
 @pytest.fixture(scope="module")
