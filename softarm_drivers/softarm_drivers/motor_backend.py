@@ -55,7 +55,11 @@ class MotorBackend(abc.ABC):
         """Present positions, ticks, one per id."""
 
     @abc.abstractmethod
-    def write_goals(self, ticks: Sequence[int]) -> None: ...
+    def write_goals(self, ticks: Sequence[int] | np.ndarray) -> None: ...
+
+    @abc.abstractmethod
+    def read_hardware_errors(self) -> dict[int, int]:
+        """Hardware Error Status of every id with an alert (also refreshes ``alerts``)."""
 
     @property
     @abc.abstractmethod
@@ -282,7 +286,7 @@ class DynamixelBackend(MotorBackend):
                 out[k] = _i32(int.from_bytes(bytes(data), "little"))
         return out
 
-    def write_goals(self, ticks: Sequence[int]) -> None:
+    def write_goals(self, ticks: Sequence[int] | np.ndarray) -> None:
         self._require_port()
         assert self._sync_write is not None
         lo, hi = self.position_range

@@ -58,12 +58,12 @@ class TendonMap:
     def metres_per_tick(self) -> float:
         return 2.0 * math.pi * self.spool_radius / self.ticks_per_rev
 
-    def to_metres(self, ticks: Sequence[float]) -> np.ndarray:
+    def to_metres(self, ticks: Sequence[float] | np.ndarray) -> np.ndarray:
         return self._dir * (np.asarray(ticks, dtype=float) - self._zero) * self.metres_per_tick
 
-    def to_ticks(self, metres: Sequence[float]) -> np.ndarray:
+    def to_ticks(self, metres: Sequence[float] | np.ndarray) -> np.ndarray:
         """Metres -> nearest integer ticks (no clamping: call clamp() first)."""
         return np.rint(self._zero + self._dir * np.asarray(metres, dtype=float) / self.metres_per_tick).astype(np.int64)
 
-    def clamp(self, metres: Sequence[float]) -> np.ndarray:
+    def clamp(self, metres: Sequence[float] | np.ndarray) -> np.ndarray:
         return np.clip(np.asarray(metres, dtype=float), self.min_position, self.max_position)
