@@ -33,6 +33,7 @@ from softarm_ros.params import (
     float_list,
     watch_parameters,
 )
+from softarm_ros.stamps import seconds_to_nanoseconds
 
 # The device and reader settings are read at start-up (read-only); the published frame and the
 # tracker -> base transform are applied live (LIVE_PARAMS), e.g. while calibrating the mount.
@@ -141,7 +142,7 @@ class TrackerNode(Node):
 
     # Reader thread: stamp with the measurement time, hand over to the executor.
     def _on_sample(self, sample: tp.Sample, measured: float) -> None:
-        age_ns = max(0, int((time.monotonic() - measured) * 1e9))
+        age_ns = max(0, seconds_to_nanoseconds(time.monotonic() - measured))
         stamp = (self.get_clock().now() - Duration(nanoseconds=age_ns)).to_msg()
         with self._queue_lock:
             self._queue.append((stamp, sample))
