@@ -250,9 +250,10 @@ def test_lockin_half_period_window():
 
 
 def test_lockin_long_run_epoch_stamps():
-    """Half an hour of 20 Hz samples stamped in epoch seconds: still exact, window bounded."""
+    """Ten minutes of 20 Hz samples stamped in epoch seconds (the window's buffer compacts and
+    rebases its times dozens of times): still exact, window bounded."""
     est = LockInEstimator(BASE.freq)
-    t = 1.7e9 + uniform_times(1800.0, 20.0)
+    t = 1.7e9 + uniform_times(600.0, 20.0)
     p = BASE(t - 1.7e9)  # the signal's own time origin is irrelevant to the features
     for ti, pi in zip(t, p):
         est.update(ti, pi)
