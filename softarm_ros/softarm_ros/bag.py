@@ -2,8 +2,8 @@
 
 The venv has no ``ros2 bag`` (rosbag2 is not on PyPI); ``rosbags`` reads and writes the same
 format. Messages come back as rosbags dataclasses with the fields of the .msg
-(``msg.header.stamp.sec``, ...), so :mod:`softarm_ros.stamps` reads their stamps. Reading needs
-no rclpy: the identification reads bags without ROS.
+(``msg.header.stamp.sec``, ...), so :mod:`softarm_ros.stamps` reads their stamps. No rclpy: the
+identification reads and its tests write bags without ROS.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from .contract import QOS_DEPTHS
 from .stamps import nanoseconds_to_seconds
 
 WRITER_VERSION: Final = 9  # the rosbag2 metadata version Jazzy writes
@@ -30,13 +31,11 @@ def offered_qos() -> list[Any]:
     (contract.TOPIC_QOS: reliable, volatile, keep-last), so ``ros2 bag play`` replays with it."""
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-    from .contract import TOPIC_QOS  # rclpy: only writing needs it, reading runs without ROS
-
     zero = QosTime(0, 0)
     return [
         Qos(
             QosHistory.KEEP_LAST,
-            TOPIC_QOS.depth,
+            QOS_DEPTHS["TOPIC_QOS"],
             QosReliability.RELIABLE,
             QosDurability.VOLATILE,
             zero,

@@ -9,15 +9,7 @@ through ``/parameter_events`` by these same names, so they live here rather than
 
 from __future__ import annotations
 
-from typing import Final
-
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_parameter_events,
-)
+from typing import Any, Final
 
 from softarm_core.layout import ArmLayout
 
@@ -48,31 +40,44 @@ LEARNER_REACH_TARGET: Final = "learner/reach_target"  # softarm_interfaces/Reach
 # ------------------------------------------------------------------ QoS
 # Every profile is reliable, volatile, keep-last: only the depth (a local queue, not on the wire)
 # differs. Nothing is latched (transient local): a late joiner waits for the next sample.
-def _keep_last(depth: int) -> QoSProfile:
-    return QoSProfile(
-        depth=depth,
-        history=HistoryPolicy.KEEP_LAST,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
+QOS_DEPTHS: Final = {
+    # What every publisher of the graph offers, and what a subscriber that keeps pace asks for
+    # (commands, features, diagnostics): rclpy's profile for a plain depth of 10.
+    "TOPIC_QOS": 10,
+    # A subscriber that wants every sample of an 80-100 Hz stream through a short stall of its
+    # process (marker_node's tip path, the identification's recording, the demo's views).
+    "STREAM_QOS": 100,
+    # A subscriber that reduces every sample of a sensor stream (the estimator's poses, the
+    # learner's joint_states): at 100 Hz x time_scale 5 a queue of 10 overflows in a 20 ms stall.
+    "SENSOR_QOS": 500,
+    # The bag recorder: a busy recorder must not drop what it was asked to keep.
+    "RECORD_QOS": 1000,
+    # Services and the action's goal service: requests wait in DDS until an executor thread
+    # takes them, and the default depth of 10 drops all but 10 of a burst. Keep-last, so a flood
+    # is bounded.
+    "SERVICE_QOS": 1000,
+}
 
 
-# What every publisher of the graph offers, and what a subscriber that keeps pace asks for
-# (commands, features, diagnostics): rclpy's profile for a plain depth of 10.
-TOPIC_QOS: Final = _keep_last(10)
-# A subscriber that wants every sample of an 80-100 Hz stream through a short stall of its
-# process (marker_node's tip path, the identification's recording, the demo's views).
-STREAM_QOS: Final = _keep_last(100)
-# A subscriber that reduces every sample of a sensor stream (the estimator's poses, the learner's
-# joint_states): at 100 Hz x time_scale 5 a queue of 10 overflows in a 20 ms stall of its executor.
-SENSOR_QOS: Final = _keep_last(500)
-# The bag recorder: a busy recorder must not drop what it was asked to keep.
-RECORD_QOS: Final = _keep_last(1000)
-# Services and the action's goal service: requests wait in DDS until an executor thread takes
-# them, and the default depth of 10 drops all but 10 of a burst. Keep-last, so a flood is bounded.
-SERVICE_QOS: Final = _keep_last(1000)
-# /parameter_events as rclpy publishes it.
-PARAMETER_EVENTS_QOS: Final = qos_profile_parameter_events
+def __getattr__(name: str) -> Any:
+    """``TOPIC_QOS`` ... ``SERVICE_QOS`` (one per QOS_DEPTHS entry) and ``PARAMETER_EVENTS_QOS``
+    (/parameter_events as rclpy publishes it): rclpy profiles, made on first use, so the names
+    above import without ROS (the bag reader and the identification run without it)."""
+    if name == "PARAMETER_EVENTS_QOS":
+        from rclpy.qos import qos_profile_parameter_events as profile
+    elif name in QOS_DEPTHS:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        profile = QoSProfile(
+            depth=QOS_DEPTHS[name],
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = profile
+    return profile
 
 
 # ------------------------------------------------------------------ cpg_node's action parameters

@@ -11,10 +11,7 @@ Making a stamp goes through rclpy.time, which refuses negative and out-of-range 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol
-
-if TYPE_CHECKING:
-    from builtin_interfaces.msg import Time as TimeMsg
+from typing import Any, Protocol
 
 NS_PER_S = 1_000_000_000
 
@@ -44,11 +41,13 @@ def stamp_to_seconds(stamp: Stamp) -> float:
     return nanoseconds_to_seconds(stamp_to_nanoseconds(stamp))
 
 
-def nanoseconds_to_stamp(ns: int) -> TimeMsg:
+def nanoseconds_to_stamp(ns: int) -> Any:
+    """A builtin_interfaces.msg.Time (rclpy's message class)."""
     from rclpy.time import Time
 
     return Time(nanoseconds=ns).to_msg()
 
 
-def seconds_to_stamp(t: float) -> TimeMsg:
+def seconds_to_stamp(t: float) -> Any:
+    """A builtin_interfaces.msg.Time, rounded to the nearest nanosecond."""
     return nanoseconds_to_stamp(seconds_to_nanoseconds(t))
