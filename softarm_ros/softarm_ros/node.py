@@ -8,12 +8,25 @@ KeyboardInterrupt inside the cleanup. Here SIGINT and SIGTERM only *record* the 
 spin loop sees it within ``POLL_S``, stops dispatching, the cleanup runs exactly once with the
 context still valid, repeated signals are counted and ignored, and only then is the node
 destroyed and rclpy shut down. Exit code 0.
+
+A node dies with whatever started it (``ros2 launch``, ``ros2 run``, softarm-bringup, a test):
+run_node asks the kernel for SIGTERM when the parent exits (Linux ``PR_SET_PDEATHSIG``), which
+is then an ordinary stop, and stops at once if the parent is already gone. Shutdown is bounded:
+callbacks still running get ``CALLBACK_WAIT_S``, handler tasks that never started are closed,
+and an interpreter exit that hangs anyway (a thread that will not end, DDS teardown) is cut
+short after ``EXIT_GRACE_S`` with the threads' stacks on stderr, so that no orphan outlives
+its supervisor.
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
+import ctypes
+import faulthandler
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -27,7 +40,14 @@ from rclpy.signals import SignalHandlerOptions
 
 POLL_S = 0.1  # spin granularity: how late a signal is noticed (Python handlers run between waits)
 CALLBACK_WAIT_S = 5.0  # how long callbacks still running in executor threads may take to finish
+# From the start of the interpreter's exit (threads joined, DDS torn down) to a forced one; a
+# supervisor escalates to SIGKILL after 10 s, so a healthy exit takes far less.
+EXIT_GRACE_S = 15.0
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+PARENT_DEATH_SIGNAL = signal.SIGTERM
+_PR_SET_PDEATHSIG = 1
+# As early as this process can know it: the parent may die before run_node asks to follow it.
+_PARENT_PID = os.getppid()
 
 
 class StopRequest:
@@ -40,6 +60,7 @@ class StopRequest:
     def __init__(self) -> None:
         self.signum: int | None = None
         self.repeats = 0
+        self.orphaned = False  # the signal is the parent's death (or the parent was gone already)
 
     @property
     def requested(self) -> bool:
@@ -48,8 +69,13 @@ class StopRequest:
     def __call__(self, signum: int, _frame: FrameType | None = None) -> None:
         if self.signum is None:
             self.signum = signum
+            self.orphaned = os.getppid() != _PARENT_PID
         else:
             self.repeats += 1
+
+    def describe(self) -> str:
+        name = signal.Signals(self.signum).name if self.signum is not None else "stop"
+        return f"{name} received" + (f" (parent pid {_PARENT_PID} exited)" if self.orphaned else "")
 
     def install(self) -> bool:
         """Become the handler of SIGINT and SIGTERM (only possible in the main thread).
@@ -66,16 +92,50 @@ class StopRequest:
         global _ATEXIT_REGISTERED
         if not _ATEXIT_REGISTERED:
             atexit.register(_ignore_stop_signals)
+            _register_before_thread_joins(_bound_the_exit)
             _ATEXIT_REGISTERED = True
         return True
 
+    def follow_parent(self) -> None:
+        """Get PARENT_DEATH_SIGNAL when the parent exits; stop now if it has exited already.
+
+        Call it once the handlers are in, so that the signal is an ordinary stop. The kernel
+        sends it when the parent *thread* that started this process ends (a supervisor must
+        start its children from a thread that outlives them: its main thread)."""
+        if _PRCTL is None or _PRCTL(_PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL)) != 0:
+            return
+        if os.getppid() != _PARENT_PID:  # died before the request: no signal will come
+            self(PARENT_DEATH_SIGNAL)
+
 
 _ATEXIT_REGISTERED = False
+try:
+    _PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+except (OSError, AttributeError):
+    _PRCTL = None
 
 
 def _ignore_stop_signals() -> None:
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
+
+
+def _register_before_thread_joins(func: Callable[[], None]) -> None:
+    """Run ``func`` when the interpreter starts to exit, before it joins the remaining threads
+    (CPython's threading hook; plain atexit, which runs after the joins, elsewhere)."""
+    hook = getattr(threading, "_register_atexit", None)
+    if callable(hook):
+        hook(func)
+    else:
+        atexit.register(func)
+
+
+def _bound_the_exit() -> None:
+    """Arm a forced exit: a thread that will not end or a teardown that hangs must not keep an
+    orphan alive with its stop signals ignored. faulthandler's watchdog (a C thread) prints
+    every thread's stack and exits 1; SIGALRM ends what runs after Python has finalised."""
+    faulthandler.dump_traceback_later(EXIT_GRACE_S, exit=True)
+    signal.alarm(int(EXIT_GRACE_S) + 5)
 
 
 def _wait_for_callbacks(executor: Executor, timeout: float) -> bool:
@@ -111,7 +171,8 @@ def run_node(
     """
     logger = rclpy.logging.get_logger(name)
     stop = StopRequest()
-    stop.install()
+    if stop.install():
+        stop.follow_parent()
     # Before rclpy.init: a signal during start-up (parameters, ports) then also ends cleanly.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None
@@ -136,7 +197,7 @@ def run_node(
                 raise
             logger.info(f"ignored during shutdown: {e!r}")
         if stop.requested:
-            logger.info(f"{signal.Signals(stop.signum).name} received: shutting down")
+            logger.info(f"{stop.describe()}: shutting down")
     finally:
         if ex is not None:
             ex.shutdown(timeout_sec=0.0)  # no new callbacks; running ones finish below
@@ -159,6 +220,7 @@ def _finish(node: Node, ex: Executor | None, cleanup: Callable[[Node], None] | N
             code = 1
     if ex is not None:
         _drop_queued(ex)
+        _close_unstarted(ex)
         if not _wait_for_callbacks(ex, CALLBACK_WAIT_S):
             logger.warning(f"callbacks still running after {CALLBACK_WAIT_S:g} s; destroying the node anyway")
     try:
@@ -178,6 +240,28 @@ def _drop_queued(executor: Executor) -> None:
     pool = getattr(executor, "_executor", None)
     if isinstance(pool, ThreadPoolExecutor):
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _close_unstarted(executor: Executor) -> None:
+    """Cancel the handler tasks the executor made but will never run: each holds a coroutine that
+    would otherwise be collected un-awaited ("coroutine 'Executor._make_handler.<locals>.handler'
+    was never awaited" at exit). Cancelling closes it; a task running in a pool thread holds its
+    lock and is left to finish."""
+    lock = getattr(executor, "_tasks_lock", None)
+    if lock is None:
+        return
+    with lock:
+        tasks = [entry[0] for entry in getattr(executor, "_tasks", ())]
+    tasks += list(getattr(executor, "_futures", ()))
+    for task in tasks:
+        task_lock = getattr(task, "_task_lock", None)
+        if task_lock is None or not task_lock.acquire(blocking=False):
+            continue
+        try:
+            with contextlib.suppress(Exception):  # a done callback on a shut-down executor
+                task.cancel()
+        finally:
+            task_lock.release()
 
 
 def _fetch_outcomes(executor: Executor, logger: RcutilsLogger) -> None:

@@ -6,11 +6,18 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
+from softarm_ros import node as node_module
 from softarm_ros.node import StopRequest, run_node
 
 pytestmark = pytest.mark.unit
@@ -107,3 +114,50 @@ def test_stop_request_counts_repeats() -> None:
     stop(signal.SIGINT)
     stop(signal.SIGTERM)
     assert stop.signum == signal.SIGINT and stop.repeats == 2
+
+
+class BusyPool(Node):
+    """Many reentrant timers whose callbacks take a while: the MultiThreadedExecutor's pool holds a
+    backlog of handler tasks that have not started when the node signals itself."""
+
+    ran = 0
+
+    def __init__(self) -> None:
+        super().__init__("busy_pool")
+        group = ReentrantCallbackGroup()
+        self.timers_ = [self.create_timer(0.001, self._work, callback_group=group) for _ in range(24)]
+        self.create_timer(0.2, lambda: os.kill(os.getpid(), signal.SIGTERM))
+
+    def _work(self) -> None:
+        BusyPool.ran += 1
+        time.sleep(0.02)
+
+
+def busy_pool_main() -> int:
+    return run_node(BusyPool, "busy_pool", [], executor=lambda: MultiThreadedExecutor(num_threads=2))
+
+
+def test_shutdown_leaves_no_coroutine_unawaited() -> None:
+    """The handler tasks the pool never started are closed: nothing prints "coroutine ... was never
+    awaited" when the executor is finally collected (at interpreter exit: the context keeps it)."""
+    here = str(Path(__file__).parent)
+    script = f"import sys; sys.path.insert(0, {here!r}); import test_node_shutdown as t; sys.exit(t.busy_pool_main())"
+    run = subprocess.run([sys.executable, "-X", "dev", "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "SIGTERM received: shutting down" in run.stderr
+    assert "never awaited" not in run.stderr and "Traceback" not in run.stderr, run.stderr
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_parent_gone_before_the_death_signal_was_asked_for_is_a_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The parent may exit between this process's start and run_node's prctl: no signal would ever
+    come, so follow_parent sees the changed parent pid and stops at once."""
+    monkeypatch.setattr(node_module, "_PARENT_PID", os.getppid() + 100_000)
+    stop = StopRequest()
+    stop.follow_parent()
+    assert stop.requested and stop.signum == signal.SIGTERM and stop.orphaned
+    assert stop.describe() == f"SIGTERM received (parent pid {os.getppid() + 100_000} exited)"
+    monkeypatch.undo()
+    alive = StopRequest()
+    alive.follow_parent()
+    assert not alive.requested
