@@ -115,6 +115,10 @@ class ExecuteProcess(Recorded):
     pass
 
 
+class Shutdown(Recorded):
+    pass
+
+
 class Unused(Recorded):
     """Present so a launch file may import it; a launch file that builds one fails the test."""
 
@@ -139,6 +143,7 @@ def launch_stand_ins(monkeypatch: pytest.MonkeyPatch) -> None:
             "OpaqueFunction": OpaqueFunction,
             "ExecuteProcess": ExecuteProcess,
             "RegisterEventHandler": RegisterEventHandler,
+            "Shutdown": Shutdown,
         },
         "launch.substitutions": {
             "LaunchConfiguration": LaunchConfiguration,
@@ -299,6 +304,22 @@ def test_sim_defaults_are_the_documented_ones(launch_stand_ins: None) -> None:
     assert by_exe["learner_node"]["seed"] == ("int", 0)
     assert by_exe["learner_node"]["policy_file"] == ("str", str(Path("runs/policy/policy.npz").resolve()))
     assert all(by_exe[n]["use_sim_time"] == ("bool", True) for n in ("cpg_node", "estimator_node", "learner_node"))
+
+
+@pytest.mark.parametrize("rig", sorted(LAUNCH_FILES))
+def test_every_process_is_required(rig: str, launch_stand_ins: None) -> None:
+    """A node that exits (sim_node refusing modules:=0, a crash) ends the whole launch, as it ends
+    softarm-bringup: each action's on_exit is a Shutdown naming the process."""
+    description = load_launch_file(LAUNCH_DIR / LAUNCH_FILES[rig]).generate_launch_description()
+    (opaque,) = [e for e in description.entities if isinstance(e, OpaqueFunction)]
+    declared = {e.name: e.kwargs["default_value"] for e in description.entities if isinstance(e, DeclareLaunchArgument)}
+    actions = opaque.evaluate(FakeContext(declared))
+    assert [a.kwargs.get("executable") or a.kwargs.get("name") for a in actions] == list(RIGS[rig])
+    for action in actions:
+        on_exit = action.kwargs.get("on_exit")
+        name = action.kwargs.get("executable") or action.kwargs.get("name")
+        assert isinstance(on_exit, Shutdown), f"{name}: on_exit={on_exit!r}"
+        assert name in on_exit.kwargs.get("reason", ""), on_exit.kwargs
 
 
 def test_emulator_reads_the_drivers_parameter_files(launch_stand_ins: None) -> None:

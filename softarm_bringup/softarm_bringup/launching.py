@@ -11,6 +11,11 @@ the overrides) or an ExecuteProcess (the emulator), in the description's order.
 softarm-bringup does; the graph copes: the drivers reopen a port that is not there yet, and the
 learner re-publishes an action until cpg_node confirms it.
 
+Every process is required, as under softarm-bringup: when one exits (a refused parameter, a
+crash), ``on_exit=Shutdown()`` ends the whole launch rather than leave the others running
+without it (a learner without a simulator). The nodes themselves die with ``ros2 launch``
+however it ends (softarm_ros.node.run_node follows its parent).
+
 ``launch``/``launch_ros`` are imported inside the functions: this module imports without them
 (tests/test_bringup_description.py runs the launch files against stand-ins).
 """
@@ -45,9 +50,11 @@ def _share(f: ShareFile) -> Any:
 
 
 def launch_action(command: NodeCommand) -> Any:
-    """One described process as the launch action that starts it."""
+    """One described process as the launch action that starts it; its exit ends the launch."""
+    from launch.actions import Shutdown
+
     spec = command.spec
-    screen = {"output": "screen", "emulate_tty": True}
+    screen = {"output": "screen", "emulate_tty": True, "on_exit": Shutdown(reason=f"{command.name} exited")}
     if command.params_file is None:  # not a ROS node: its executable with its command line
         from launch.actions import ExecuteProcess
         from launch.substitutions import PathJoinSubstitution
