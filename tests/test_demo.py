@@ -28,7 +28,8 @@ from softarm_ros.bag import read_bag
 pytestmark = pytest.mark.graph
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-TRAIN_ARGS = "--train-args=--quick --epochs 1 --workspace-size 300"  # ~5 s of CPU: the graph is under test
+# A small budget: the graph is under test, not the policy (300 actions: 30 held-out targets for the long demo).
+TRAIN_ARGS = "--train-args=--quick --epochs 1 --workspace-size 300 --first-iterations 30 --later-iterations 5"
 
 
 @pytest.fixture(scope="module")

@@ -92,7 +92,7 @@ def test_reported_velocity_is_the_derivative_of_the_output():
 
 def test_phase_state_stays_wrapped_over_long_runs():
     net = CPGNetwork(CPGConfig(frequency_hz=5.0), ACTION)
-    run(net, 200.0)
+    run(net, 60.0)  # 300 cycles: unwrapped phases would be ~1900 rad
     assert np.all((net.theta >= 0) & (net.theta < 2 * np.pi))
     assert abs(wrap(net.theta[1] - net.theta[0] - ACTION[3])) < 1e-6
 
