@@ -6,6 +6,10 @@ install (the venv has no ``ros2 launch``), from the same description: every node
 exactly as ``ros2 run <package> <executable> --ros-args --params-file <its package's config
 YAML> -p ...`` would start it (:mod:`.processes`).
 
+SIGINT and SIGTERM both stop the rig, escalating as ``ros2 launch`` does (SIGINT to every node,
+then SIGTERM, then SIGKILL, :data:`STOP_TIMEOUT_S` apart), exit code 0; a node that exits takes
+the rig down (exit code 1); and no node outlives softarm-bringup, however it ends.
+
 Time: on the sim rig with ``time_scale > 0`` the simulator owns simulated time
 (``publish_clock:=true``, ``time_scale``) and the other three run with ``use_sim_time:=true``, so
 the whole graph runs up to ``time_scale`` times faster than real time; ``time_scale = 0`` and the
@@ -195,7 +199,31 @@ def config_from_args(args: argparse.Namespace) -> RigConfig:
     )
 
 
+class _StopSignal:
+    """SIGINT and SIGTERM alike (a terminal's Ctrl-C, a script's kill, systemd, a supervisor): the
+    first interrupts the start-up or the supervision with KeyboardInterrupt, which stops the rig;
+    later ones are only counted, so nothing can interrupt the stop itself."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.repeats = 0
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        if self.signum is not None:
+            self.repeats += 1
+            return
+        self.signum = signum
+        raise KeyboardInterrupt
+
+    def install(self) -> None:
+        # Started in the background (`cmd &`) SIGINT arrives ignored; it must still stop the rig.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self)
+
+
 def main(argv: list[str] | None = None) -> int:
+    stop = _StopSignal()
+    stop.install()  # before any child exists
     parser = build_parser()
     args = parser.parse_args(argv)
     config = config_from_args(args)
@@ -214,26 +242,12 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     env = dds_environment(os.environ, args.domain_id, not args.network)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))  # → the finally below
-    # Started in the background (`cmd &`), SIGINT arrives ignored; Ctrl-C must still stop the rig.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
     rig = Rig(config, args.log_dir, env, echo=True)
     try:
-        for c in rig.commands:
-            print(f"starting {c.name}: {c.ros2_run()}", file=sys.stderr)
-        rig.start_nodes()
-        rig.wait_started(rig.procs, 60.0)
-        print(
-            f"rig up on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')} "
-            f"({config.rig} rig, "
-            f"{'sim time at up to ' + format(config.time_scale, 'g') + 'x' if config.sim_time else 'real time'})"
-            "; Ctrl-C stops it",
-            file=sys.stderr,
-        )
-        while True:  # supervise: a dead node takes the rig down, loudly
-            rig.check()
-            time.sleep(0.5)
+        return _run(rig, config, env)
     except KeyboardInterrupt:
+        name = signal.Signals(stop.signum).name if stop.signum is not None else "interrupt"
+        print(f"softarm-bringup: {name}: stopping the rig", file=sys.stderr)
         return 0
     except RigError as exc:
         print(f"softarm-bringup: {exc}", file=sys.stderr)
@@ -241,6 +255,26 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         codes = rig.stop()
         print("stopped: " + ", ".join(f"{n} (exit {c})" for n, c in codes.items()), file=sys.stderr)
+        if stop.repeats:
+            print(f"softarm-bringup: {stop.repeats} more signal(s) while stopping; the stop went on", file=sys.stderr)
+
+
+def _run(rig: Rig, config: RigConfig, env: dict[str, str]) -> int:
+    """Start the rig, then supervise it until a signal (KeyboardInterrupt) or a node dies."""
+    for c in rig.commands:
+        print(f"starting {c.name}: {c.ros2_run()}", file=sys.stderr)
+    rig.start_nodes()
+    rig.wait_started(rig.procs, 60.0)
+    print(
+        f"rig up on ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')} "
+        f"({config.rig} rig, "
+        f"{'sim time at up to ' + format(config.time_scale, 'g') + 'x' if config.sim_time else 'real time'})"
+        "; Ctrl-C stops it",
+        file=sys.stderr,
+    )
+    while True:  # supervise: a dead node takes the rig down, loudly
+        rig.check()
+        time.sleep(0.5)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,17 @@ started.
 
 Stopping (:meth:`Supervisor.stop`): SIGINT to every process group at once (rclpy shuts down
 cleanly; the learner saves a policy it changed), then SIGTERM, then SIGKILL, each after a
-timeout. Children also get SIGTERM if the supervising thread dies without stopping them
-(``PR_SET_PDEATHSIG``, Linux), so a SIGKILLed demo does not leave a rig running.
+timeout, as ``ros2 launch`` escalates. No child outlives the supervisor:
+
+- starting a process and recording it, and the whole escalation, run with SIGINT and SIGTERM
+  held (:func:`signals_held`): a handler that raises (KeyboardInterrupt, a SIGTERM handler's
+  SystemExit) acts only once the block is done, so it can neither leave a started child
+  unrecorded, hence never stopped, nor abandon a stop between its SIGINT and its SIGKILL;
+- each child gets SIGTERM when the supervisor dies without stopping it (``PR_SET_PDEATHSIG``,
+  Linux, set before the child's program starts, and the child exits at once if the supervisor
+  is already gone); the nodes ask for it again themselves (softarm_ros.node.run_node). The
+  kernel sends it when the *thread* that started the child ends: start them from the main
+  thread (or one that outlives them).
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -63,10 +72,54 @@ try:  # looked up once here: the child, between fork and exec, should only make 
     _PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
 except (OSError, AttributeError):
     _PRCTL = None
+_PR_SET_PDEATHSIG = 1
+HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def _die_with_parent() -> None:
-    _PRCTL(1, signal.SIGTERM)  # type: ignore[misc]  # PR_SET_PDEATHSIG; only a preexec_fn when _PRCTL is set
+def _die_with(parent: int) -> Callable[[], None]:
+    """A preexec_fn: SIGTERM to the child when ``parent`` dies; if it died before the request
+    took effect, no signal would come, so the child ends before its program starts."""
+
+    def preexec() -> None:
+        _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))  # type: ignore[misc]  # only used when _PRCTL is set
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return preexec
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM wait until the block is done; the first that came is then raised again
+    (its own handler runs: KeyboardInterrupt, SystemExit, death by SIG_DFL).
+
+    Python handlers run in the main thread only, so elsewhere nothing can interrupt the block and
+    nothing is changed. A handler that raises while the handlers are being swapped (before the
+    block starts, or after it ended) still finds every handler put back."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    previous: dict[int, Any] = {}
+    try:
+        for sig in HELD_SIGNALS:
+            previous[sig] = signal.signal(sig, lambda signum, _frame: came.append(signum))
+        yield
+    finally:
+        _restore_handlers(list(previous.items()))
+        if came:
+            signal.raise_signal(came[0])
+
+
+def _restore_handlers(handlers: list[tuple[int, Any]]) -> None:
+    """Put each handler back, even if one that is back already raises meanwhile."""
+    if not handlers:
+        return
+    try:
+        sig, handler = handlers[0]
+        signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+    finally:
+        _restore_handlers(handlers[1:])
 
 
 class Managed:
@@ -142,22 +195,23 @@ class Supervisor:
             fh = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
         piped = capture and self.echo
         stdout = subprocess.PIPE if piped else fh
-        try:
-            popen = subprocess.Popen(
-                list(argv),
-                env=self.env,
-                stdin=subprocess.DEVNULL,
-                stdout=stdout,
-                stderr=subprocess.STDOUT if stdout is not None else None,
-                start_new_session=True,
-                preexec_fn=_die_with_parent if _PRCTL else None,
-            )
-        except OSError as exc:
-            if fh:
-                fh.close()
-            raise RigError(f"cannot start {name}: {exc}") from exc
-        managed = Managed(name, popen, log_path, fh, piped)
-        self.procs.append(managed)
+        with signals_held():  # a child started is a child recorded (and so stopped)
+            try:
+                popen = subprocess.Popen(
+                    list(argv),
+                    env=self.env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=stdout,
+                    stderr=subprocess.STDOUT if stdout is not None else None,
+                    start_new_session=True,
+                    preexec_fn=_die_with(os.getpid()) if _PRCTL else None,
+                )
+            except OSError as exc:
+                if fh:
+                    fh.close()
+                raise RigError(f"cannot start {name}: {exc}") from exc
+            managed = Managed(name, popen, log_path, fh, piped)
+            self.procs.append(managed)
         return managed
 
     def check(self) -> None:
@@ -182,25 +236,29 @@ class Supervisor:
             time.sleep(interval)
 
     def stop(self, timeout: float = STOP_TIMEOUT_S) -> dict[str, int]:
-        """Stop everything (idempotent); return {name: exit code} (negative: killed by that signal)."""
-        live = [m for m in self.procs if m.popen.poll() is None]
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            live = [m for m in live if m.popen.poll() is None]
-            if not live:
-                break
-            for m in live:
+        """Stop everything (idempotent); return {name: exit code} (negative: killed by that signal).
+
+        SIGINT, SIGTERM, SIGKILL to each process group, ``timeout`` apart; a signal to this
+        process meanwhile waits until every child is gone (:func:`signals_held`)."""
+        with signals_held():
+            live = [m for m in self.procs if m.popen.poll() is None]
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+                live = [m for m in live if m.popen.poll() is None]
+                if not live:
+                    break
+                for m in live:
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(m.pid, sig)
+                deadline = time.monotonic() + timeout
+                for m in live:
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        m.popen.wait(max(0.0, deadline - time.monotonic()))
+            for m in self.procs:
+                m.popen.wait()
                 with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(m.pid, sig)
-            deadline = time.monotonic() + timeout
-            for m in live:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    m.popen.wait(max(0.0, deadline - time.monotonic()))
-        for m in self.procs:
-            m.popen.wait()
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(m.pid, signal.SIGKILL)  # stragglers left in its group
-            m.close()
-            self.exit_codes[m.name] = m.popen.returncode
+                    os.killpg(m.pid, signal.SIGKILL)  # stragglers left in its group
+                m.close()
+                self.exit_codes[m.name] = m.popen.returncode
         return dict(self.exit_codes)
 
     def __enter__(self) -> Supervisor:
