@@ -127,7 +127,8 @@ class TestSharedLearner:
         assert {"1", "2", "3"} <= iterations
         for key in ("target", "mode", "iteration", "error", "sigma", "action", "state"):
             assert key in final
-        assert final["mode"] == "learn" and math.isfinite(float(final["error"])) and float(final["sigma"]) > 0
+        # σ is 0 for Broyden's steps (refine: broyden), > 0 for CACLA's exploring trials
+        assert final["mode"] == "learn" and math.isfinite(float(final["error"])) and float(final["sigma"]) >= 0
 
     def test_a_second_request_preempts_the_first(self, learner, probe: Probe, workspace: dict[str, np.ndarray]) -> None:
         first_target, second_target = held_out(workspace, 4)[2:4]
@@ -199,7 +200,7 @@ def test_learn_improves_a_poor_target_and_policies_are_saved(
     policy.save(perturbed)
     # Rate 0.3: with it, 20 iterations cut this error to <= 0.5x for 16 of 16 exploration seeds
     # offline (exact plant); the node's default 0.2 is gentler on a policy that is mostly right.
-    proc = own_learner(policy_file=perturbed, save_file=saved, learning_rate=0.3)
+    proc = own_learner(policy_file=perturbed, save_file=saved, learning_rate=0.3, refine="cacla")
     # The held-out target the perturbed policy fits worst (predicted with the exact steady
     # state; what counts below is measured through the graph).
     targets = held_out(workspace, 40)

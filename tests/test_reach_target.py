@@ -165,7 +165,8 @@ class TestReachTarget:
         for f in fb:
             assert len(f.action) == 5 and np.all(np.isfinite(f.action)) and f.sigma >= 0.0
             assert np.all(np.isfinite(f.achieved)) and math.isfinite(f.error)
-        assert all(f.sigma > 0.0 for f in fb[1:])  # learn mode explores (iteration 1 may be the mean)
+        # learn mode tries other actions than the mean (iteration 1): CACLA with σ > 0, Broyden by its steps
+        assert all(not np.array_equal(f.action, fb[0].action) for f in fb[1:])
         # The result holds what SetTarget's response would: one of these iterations, whole.
         reported = [f for f in fb if np.allclose(f.action, result.cpg_params, rtol=1e-12, atol=0.0)]
         assert len(reported) == 1, (result.cpg_params, [f.action for f in fb])
@@ -223,7 +224,7 @@ class TestReachTarget:
             assert goal.handle.accepted
             status, result = goal.result(probe)
         finally:
-            set_string_param(probe, "refine", "cacla")
+            set_string_param(probe, "refine", "broyden")
         assert status == GoalStatus.STATUS_SUCCEEDED and result.iterations == 4, (status, result.message)
         assert goal.feedback[0].sigma == 0.0  # the reproduce trial
         bests = [f.best_error for f in goal.feedback]

@@ -1,4 +1,4 @@
-# learner_node defaults (softarm_learner/learner_node.py documents every parameter;
+# learner_node defaults (softarm_learner/learner_params.py documents every parameter;
 # `ros2 param describe /softarm/learner_node <name>` shows descriptions and ranges).
 #   ros2 run softarm_learner learner_node --ros-args \
 #     --params-file $(ros2 pkg prefix softarm_learner)/share/softarm_learner/config/learner.yaml \
@@ -20,7 +20,7 @@
     explore_b: 0.2
     explore_c: 22.0
     hindsight: true
-    refine: cacla              # learn mode: cacla (Gaussian exploration) | broyden (Broyden/LM steps from the policy's Jacobian)
+    refine: broyden            # learn mode: broyden (Broyden/LM steps from the policy's Jacobian: fewest trials) | cacla (Gaussian exploration)
     seed: -1                   # -1: exploration seeded from the OS
     motion_check: true         # features count only if joint_states show every tendon moving 2A (± tolerance)
     motion_check_tolerance: 0.3

@@ -80,10 +80,10 @@ PARAMS = [
     Param("hindsight", True, "also teach the actors the achieved features as a target (see cacla.py)"),
     Param(
         "refine",
-        Refine.CACLA.value,
-        f"how learn mode refines an action: {' | '.join(REFINERS)} (cacla: CACLA's Gaussian "
-        "exploration; broyden: Broyden/Levenberg-Marquardt steps in the action box from the policy's own "
-        "Jacobian, no arm trials for it); every trial also teaches the policy",
+        Refine.BROYDEN.value,
+        f"how learn mode refines an action: {' | '.join(REFINERS)} (broyden, the default: Broyden/"
+        "Levenberg-Marquardt steps in the action box from the policy's own Jacobian, no arm trials for it, "
+        "the fewest trials to a target; cacla: CACLA's Gaussian exploration); every trial also teaches the policy",
     ),
     Param("seed", -1, "exploration random seed (-1 = from the OS)", (-1, 2**31 - 1), read_only=True),
     Param(
