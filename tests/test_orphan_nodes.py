@@ -35,22 +35,35 @@ pytestmark = [
 STARTUP = 60.0  # s: one node on a loaded 2-core machine
 ORPHAN_EXIT = 30.0  # s: from the parent's death to the node's exit, at most
 
-# Starts the node (argv[2:]) with its output in argv[1], prints its pid, waits to be killed.
+# Starts the node (argv[3:]), prints its pid, waits to be killed. Its output goes to the file
+# argv[1] straight ("file"), or through a pipe this parent copies to the file ("pipe", as
+# ros2 launch's screen output does): once the parent is dead the node's writes find no reader.
 PARENT = """
-import subprocess, sys, time
-with open(sys.argv[1], "wb") as out:
-    node = subprocess.Popen(sys.argv[2:], stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+import subprocess, sys, threading, time
+log, mode, argv = open(sys.argv[1], "wb"), sys.argv[2], sys.argv[3:]
+out = subprocess.PIPE if mode == "pipe" else log
+node = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
 print(node.pid, flush=True)
+
+
+def copy():
+    for line in iter(node.stdout.readline, b""):
+        log.write(line)
+        log.flush()
+
+
+if mode == "pipe":
+    threading.Thread(target=copy, daemon=True).start()
 time.sleep(3600)
 """
 
-# argv: work dir, seconds the orphan may take, node argv. Writes work/pids.json, then
-# work/result.json: the node's exit code, or "hung" if it had to be killed.
+# argv: work dir, seconds the orphan may take, output mode, node argv. Writes work/pids.json,
+# then work/result.json: the node's exit code, or "hung" if it had to be killed.
 REAPER = """
 import ctypes, json, os, signal, subprocess, sys, time
-work, grace, node = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
+work, grace, mode, node = sys.argv[1], float(sys.argv[2]), sys.argv[3], sys.argv[4:]
 ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
-parent = subprocess.Popen([sys.executable, "-c", PARENT, os.path.join(work, "node.log"), *node],
+parent = subprocess.Popen([sys.executable, "-c", PARENT, os.path.join(work, "node.log"), mode, *node],
                           stdout=subprocess.PIPE)
 node_pid = int(parent.stdout.readline())
 with open(os.path.join(work, "pids.json"), "w") as f:
@@ -74,6 +87,26 @@ with open(os.path.join(work, "result.json"), "w") as f:
     json.dump(result, f)
 """
 
+# A node whose cleanup prints (as motor_node's, tracker_node's and learner_node's do).
+PRINTING_NODE = """
+import sys
+from rclpy.node import Node
+from softarm_ros.node import run_node
+
+
+class Printing(Node):
+    def __init__(self):
+        super().__init__("printing_node")
+        self.get_logger().info("printing_node up")
+
+
+def cleanup(node):
+    print("[printing_node] cleaned up", file=sys.stderr, flush=True)
+
+
+sys.exit(run_node(Printing, "printing_node", sys.argv[1:], cleanup=cleanup))
+"""
+
 NODES = {
     "cpg_node": ("softarm_cpg", "cpg_node", [], "cpg_node: "),
     # Owning a free-running sim clock (no CPG): what the orphan of the bug report was doing.
@@ -90,35 +123,31 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
-@pytest.mark.parametrize("parent_signal", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
-@pytest.mark.parametrize("name", list(NODES))
-def test_a_node_stops_by_itself_when_its_parent_dies(
-    name: str, parent_signal: signal.Signals, install_dir: Path, ros_env: dict[str, str], tmp_path: Path
-) -> None:
-    package, exe, params, started = NODES[name]
-    argv = [str(executable(install_dir, package, exe)), "--ros-args", *params]
+def orphan(argv: list[str], started: str, mode: str, parent_signal: int, env: dict[str, str], work: Path) -> tuple:
+    """Start ``argv`` under a parent under a reaper, kill the parent once ``started`` is in the
+    node's output; (the reaper's result, the pids, the node's output)."""
     mark = process_tree.new_mark()
     script = f"PARENT = {PARENT!r}\n{REAPER}"
     reaper = subprocess.Popen(
-        [sys.executable, "-c", script, str(tmp_path), repr(ORPHAN_EXIT), *argv],
-        env={**ros_env, process_tree.MARK: mark},
+        [sys.executable, "-c", script, str(work), repr(ORPHAN_EXIT), mode, *argv],
+        env={**env, process_tree.MARK: mark},
         stdin=subprocess.DEVNULL,
     )
-    log = tmp_path / "node.log"
+    log = work / "node.log"
 
     def output() -> str:
         return log.read_text(errors="replace") if log.exists() else ""
 
     try:
-        pids = helpers.wait_for(lambda: read_json(tmp_path / "pids.json"), STARTUP, message="the reaper's pids.json")
+        pids = helpers.wait_for(lambda: read_json(work / "pids.json"), STARTUP, message="the reaper's pids.json")
         helpers.wait_for(
             lambda: started in output() or reaper.poll() is not None,
             STARTUP,
-            message=lambda: f"{name} to start:\n{output()}",
+            message=lambda: f"{started!r} in:\n{output()}",
         )
         os.kill(pids["parent"], parent_signal)
         result = helpers.wait_for(
-            lambda: read_json(tmp_path / "result.json"), ORPHAN_EXIT + 30.0, message=lambda: f"{name}:\n{output()}"
+            lambda: read_json(work / "result.json"), ORPHAN_EXIT + 30.0, message=lambda: f"the orphan:\n{output()}"
         )
         reaper.wait(10.0)
     finally:
@@ -126,8 +155,28 @@ def test_a_node_stops_by_itself_when_its_parent_dies(
             reaper.kill()
             reaper.wait()
         process_tree.kill_marked(mark)
-    text = output()
+    return result, pids, output()
+
+
+@pytest.mark.parametrize("parent_signal", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+@pytest.mark.parametrize("name", list(NODES))
+def test_a_node_stops_by_itself_when_its_parent_dies(
+    name: str, parent_signal: signal.Signals, install_dir: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    package, exe, params, started = NODES[name]
+    argv = [str(executable(install_dir, package, exe)), "--ros-args", *params]
+    result, pids, text = orphan(argv, started, "file", parent_signal, ros_env, tmp_path)
     assert not result["hung"], f"{name} still ran {ORPHAN_EXIT:g} s after its parent died:\n{text}"
     assert result["node"] == 0, f"{name} exit code {result['node']}:\n{text}"
     assert f"SIGTERM received (parent pid {pids['parent']} exited): shutting down" in text, text
     assert "Traceback" not in text and "never awaited" not in text, text
+
+
+def test_an_orphan_whose_output_went_through_its_dead_parent_still_stops_cleanly(
+    ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """Under ros2 launch (screen output) or softarm-bringup the output is a pipe to the parent:
+    once the parent is dead, a cleanup that prints meets EPIPE; it must not fail for that."""
+    argv = [sys.executable, "-c", PRINTING_NODE]
+    result, _, text = orphan(argv, "printing_node up", "pipe", signal.SIGKILL, ros_env, tmp_path)
+    assert not result["hung"] and result["node"] == 0, f"{result}\n{text}"

@@ -11,7 +11,9 @@ destroyed and rclpy shut down. Exit code 0.
 
 A node dies with whatever started it (``ros2 launch``, ``ros2 run``, softarm-bringup, a test):
 run_node asks the kernel for SIGTERM when the parent exits (Linux ``PR_SET_PDEATHSIG``), which
-is then an ordinary stop, and stops at once if the parent is already gone. Shutdown is bounded:
+is then an ordinary stop, and stops at once if the parent is already gone; an orphan's writes to
+stdout and stderr that find no reader (a pipe to the dead parent) are dropped, so its cleanup
+still runs to the end. Shutdown is bounded:
 callbacks still running get ``CALLBACK_WAIT_S``, handler tasks that never started are closed,
 and an interpreter exit that hangs anyway (a thread that will not end, DDS teardown) is cut
 short after ``EXIT_GRACE_S`` with the threads' stacks on stderr, so that no orphan outlives
@@ -31,6 +33,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from types import FrameType
+from typing import Any
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -138,6 +141,39 @@ def _bound_the_exit() -> None:
     signal.alarm(int(EXIT_GRACE_S) + 5)
 
 
+class _ReaderGone:
+    """A text stream that drops what it is given once nobody reads it any more (EPIPE): an
+    orphan's output often went through its dead parent (``ros2 launch``'s screen, a supervisor's
+    pipe), and a cleanup that prints must not fail there, nor the exit's final flush."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except (BrokenPipeError, ValueError):  # reader gone, or the stream closed
+            self._stream = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the process
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except (BrokenPipeError, ValueError):
+            self._stream = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the process
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _outlive_the_reader() -> None:
+    """Once the parent is gone: stdout and stderr writes that find no reader are dropped."""
+    if sys.stdout is not None:
+        sys.stdout = _ReaderGone(sys.stdout)  # type: ignore[assignment]
+    if sys.stderr is not None:
+        sys.stderr = _ReaderGone(sys.stderr)  # type: ignore[assignment]
+
+
 def _wait_for_callbacks(executor: Executor, timeout: float) -> bool:
     """Wait until callbacks already running in executor threads have returned.
 
@@ -199,6 +235,8 @@ def run_node(
         if stop.requested:
             logger.info(f"{stop.describe()}: shutting down")
     finally:
+        if stop.orphaned:
+            _outlive_the_reader()
         if ex is not None:
             ex.shutdown(timeout_sec=0.0)  # no new callbacks; running ones finish below
         if node is not None:
