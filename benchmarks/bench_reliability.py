@@ -60,7 +60,7 @@ class Attacker:
         from std_srvs.srv import Trigger
 
         from softarm_interfaces.srv import SetTarget
-        from softarm_learner.learner_node import SERVICE_QOS
+        from softarm_ros.contract import SERVICE_QOS
 
         self.node = node
         # The server's queue depth on the client side too: each client's reader gets every

@@ -23,7 +23,7 @@ try:
     from std_msgs.msg import Float64MultiArray
 
     from softarm_interfaces.srv import SetTarget
-    from softarm_learner.learner_node import SERVICE_QOS
+    from softarm_ros.contract import SERVICE_QOS
 except ImportError as exc:
     pytest.fail(f"{exc}: build and source the workspace", pytrace=False)
 
