@@ -76,8 +76,6 @@ from .request import Refusal
 from .request_server import RequestServer
 from .target_session import SessionState, TargetSession
 
-__all__ = ["SERVICE_QOS", "LearnerNode", "main"]  # SERVICE_QOS: what a burst client of the services needs
-
 # Blocking wait=true calls, features, joint_states, /clock and the Trigger services must all be
 # able to run at once. A wait=true call holds a thread until its session ends, but each new request
 # pre-empts the running one (whose call then returns within ~POLL_S), so a burst holds threads only
