@@ -17,20 +17,16 @@ from __future__ import annotations
 import argparse
 import math
 import shlex
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
+# Run from a checkout: its sources win over an installed (possibly older) copy, and over the
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import lfilter
 
-# Run from a checkout: its sources win over an installed (possibly older) copy, and over the
-# ament package directory of the same name that the current directory may expose.
-for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_core.features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle  # noqa: E402 (after the path set-up)
 from softarm_estimator.adaptive import AdaptiveFourierEstimator  # noqa: E402 (after the path set-up)
 from softarm_estimator.base import StreamingEstimator  # noqa: E402 (after the path set-up)

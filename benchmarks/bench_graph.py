@@ -32,11 +32,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 
-# Run from a checkout: its sources win over an installed (possibly older) copy.
-for _pkg in ("softarm_bringup", "softarm_learner", "softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_ros"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_bringup.bringup import Rig, RigConfig, RigError  # noqa: E402 (after the path set-up)
 from softarm_bringup.demo import (  # noqa: E402 (after the path set-up)
     DEFAULT_POLICY,
@@ -48,6 +46,7 @@ from softarm_bringup.demo import (  # noqa: E402 (after the path set-up)
     warm_up,
 )
 from softarm_learner.policy import Policy  # noqa: E402 (after the path set-up)
+from softarm_ros.stamps import stamp_to_seconds  # noqa: E402 (after the path set-up)
 
 
 def percentiles(values: list[float] | np.ndarray, scale: float = 1e3) -> dict[str, float]:
@@ -86,7 +85,7 @@ class Timing:
         if self.active:
             with self.lock:
                 self.recv[topic].append(now)
-                self.stamps[topic].append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                self.stamps[topic].append(stamp_to_seconds(msg.header.stamp))
 
     def _on_features(self, msg: Any) -> None:
         now = time.time()

@@ -16,15 +16,12 @@ feature error of the identified model against the hidden arm on random CPG actio
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 
-for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_core.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_learner.spaces import ActionSpace  # noqa: E402

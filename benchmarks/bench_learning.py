@@ -18,6 +18,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import checkout  # noqa: F401 (the checkout's packages first on sys.path)
 import numpy as np
 
 from softarm_experiment.experiment import (

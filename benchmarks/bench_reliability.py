@@ -31,10 +31,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 
-for _pkg in ("softarm_bringup", "softarm_learner", "softarm_estimator", "softarm_sim", "softarm_cpg"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_bringup.bringup import Rig, RigConfig, RigError  # noqa: E402
 from softarm_bringup.demo import DEFAULT_POLICY, GraphClient, load_targets, own_dds_scope, trained_policy  # noqa: E402
 

@@ -56,10 +56,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 
-for _pkg in ("softarm_bringup", "softarm_learner", "softarm_estimator", "softarm_sim", "softarm_cpg"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_core.layout import ArmLayout, ModuleGeometry  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402
 from softarm_learner.cacla import Exploration  # noqa: E402

@@ -17,15 +17,11 @@ usage: python benchmarks/bench_twin.py [--actions 20] [--modules 1] [--params tw
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
+import checkout  # noqa: E402, F401 (the checkout's packages first on sys.path)
 import numpy as np
 
-# Run from a checkout: its sources win over an installed (possibly older) copy.
-for _pkg in ("softarm_estimator", "softarm_sim", "softarm_cpg", "softarm_learner"):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / _pkg))
 from softarm_core.layout import ArmLayout  # noqa: E402 (after the path set-up)
 from softarm_cpg.network import CPGConfig  # noqa: E402 (after the path set-up)
 from softarm_estimator.lockin import LockInEstimator  # noqa: E402 (after the path set-up)

@@ -25,13 +25,7 @@ MAX_FUNCTION_LINES = 60
 # taken out.
 FILE_ALLOWLIST = {
     "benchmarks/bench_transfer.py",
-    "softarm_drivers/softarm_drivers/motor_node.py",
     "softarm_experiment/softarm_experiment/experiment.py",
-    "softarm_learner/softarm_learner/learner_node.py",
-    "softarm_learner/softarm_learner/target_session.py",
-    "softarm_sim/softarm_sim/identify.py",
-    "softarm_sim/softarm_sim/sim_node.py",
-    "softarm_sim/softarm_sim/twin.py",
 }
 FUNCTION_ALLOWLIST = {
     "benchmarks/bench_estimators.py::main",
@@ -42,13 +36,7 @@ FUNCTION_ALLOWLIST = {
     "benchmarks/bench_transfer.py::graph_sessions",
     "benchmarks/bench_transfer.py::main",
     "benchmarks/bench_twin.py::main",
-    "softarm_drivers/softarm_drivers/motor_node.py::MotorNode.__init__",
     "softarm_experiment/softarm_experiment/cli.py::build_parser",
-    "softarm_learner/softarm_learner/learner_node.py::LearnerNode.__init__",
-    "softarm_learner/softarm_learner/learner_node.py::LearnerNode._drive",
-    "softarm_sim/softarm_sim/identify.py::identify",
-    "softarm_sim/softarm_sim/sim_node.py::SimNode.__init__",
-    "softarm_sim/softarm_sim/twin.py::build_mjcf",
 }
 
 

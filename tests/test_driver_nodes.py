@@ -20,6 +20,7 @@ from softarm_drivers import trakstar_protocol as tp
 from softarm_drivers.emulators.dynamixel_emulator import DynamixelEmulator
 from softarm_drivers.emulators.trakstar_emulator import TrakstarEmulator
 from softarm_drivers.tendon_map import TendonMap
+from softarm_ros.stamps import nanoseconds_to_seconds, stamp_to_seconds
 
 pytestmark = pytest.mark.drivers
 
@@ -150,8 +151,8 @@ class TestTrackerNode:
         assert msg.header.frame_id == "softarm_base"
         assert _matches(msg, pose)
         # Stamped from the node clock: close to now on this machine.
-        now = probe.node.get_clock().now().nanoseconds * 1e-9
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        now = nanoseconds_to_seconds(probe.node.get_clock().now().nanoseconds)
+        stamp = stamp_to_seconds(msg.header.stamp)
         assert abs(now - stamp) < 2.0
         # A new pose shows up converted.
         pose.pose = ((-0.2, 0.1, 0.15), (math.cos(0.6), 0.0, math.sin(0.6), 0.0))
@@ -164,7 +165,7 @@ class TestTrackerNode:
         # machine is a benchmark figure; printed).
         print(f"tracker poses: {rate:.1f} per s")
         assert items and emu.rate_hz == pytest.approx(50.0)
-        stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in items]
+        stamps = [stamp_to_seconds(m.header.stamp) for _, m in items]
         assert all(b > a for a, b in itertools.pairwise(stamps))
 
     def test_tracker_diagnostics_ok(self, tracker) -> None:
@@ -403,7 +404,7 @@ class TestMotorNode:
         items, rate = _observed_rate(states, 1.5, "joint_states")
         # The control period shows in the stamps' typical spacing; how many arrive per wall second
         # on a loaded machine is a benchmark figure (a timer starved at load 10 ran at 35 Hz).
-        stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in items])
+        stamps = np.array([stamp_to_seconds(m.header.stamp) for _, m in items])
         assert np.median(np.diff(stamps)) == pytest.approx(1 / 50.0, rel=0.25), (rate, np.diff(stamps))
 
     def test_motor_follows_commands_rate_limited(self, motors) -> None:

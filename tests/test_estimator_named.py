@@ -18,7 +18,7 @@ import pytest
 from helpers import spin_until
 from softarm_estimator.estimator_node import FEATURES_NAMES
 from softarm_ros.arrays import array_labels
-from softarm_ros.stamps import seconds_to_stamp
+from softarm_ros.stamps import seconds_to_stamp, stamp_to_seconds
 
 pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray
@@ -76,7 +76,7 @@ def test_features_are_named_per_component(
     (status,) = last.status
     values = {kv.key: float(kv.value) for kv in status.values}
     assert list(values) == list(FEATURES_NAMES)
-    stamp = last.header.stamp.sec + last.header.stamp.nanosec * 1e-9
+    stamp = stamp_to_seconds(last.header.stamp)
     assert values["stamp"] == pytest.approx(stamp, abs=1e-9)
     assert last.header.frame_id == "softarm_base"
     twin = by_stamp[round(values["stamp"], 6)]

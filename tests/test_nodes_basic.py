@@ -26,6 +26,7 @@ from softarm_core.features import wrap_angle
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import ACTION_LABEL, CPGConfig
 from softarm_ros.arrays import labelled_array
+from softarm_ros.stamps import nanoseconds_to_seconds, stamp_to_seconds
 from softarm_sim.command_track import CommandTrack
 from softarm_sim.fidelity import KINEMATIC
 from softarm_sim.pcc import tip_position
@@ -58,7 +59,7 @@ AMP_RTOL, PHASE_TOL = 0.02, math.radians(2.0)
 
 
 def seconds(stamp: Any) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
+    return stamp_to_seconds(stamp)
 
 
 class Inbox:
@@ -136,7 +137,7 @@ def assert_features_match(node: Node, inbox: Inbox, action: np.ndarray, timeout:
     assert msg.layout.dim[0].label == "amplitude_x,amplitude_y,amplitude_z,phase_yx,phase_zx,settledness,stamp"
     # The stamp of the newest pose used: data time, not arrival time (the learner relies on it).
     newest = inbox.messages[-1].data[6]
-    assert 0.0 < newest <= node.get_clock().now().nanoseconds * 1e-9 + 1e-3
+    assert 0.0 < newest <= nanoseconds_to_seconds(node.get_clock().now().nanoseconds) + 1e-3
     assert newest >= inbox.messages[0].data[6]
     got = np.array(msg.data[:5])
     np.testing.assert_allclose(got[:3], expected[:3], rtol=AMP_RTOL)
