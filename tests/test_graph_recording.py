@@ -14,7 +14,6 @@ rosbags Reader and typestore, and recomputes the estimator's features from the r
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -65,7 +64,7 @@ REL_TOL, ABS_TOL, PHASE_TOL = 0.005, 5e-5, math.radians(0.5)
 
 
 def held_out_targets(trained: Path) -> np.ndarray:
-    """Two SD2 targets: a warm-up one, then the one under test."""
+    """Two SD2 targets: a first one (applied at once after start-up), then the one under test."""
     with np.load(trained / "workspace.npz") as ws:
         return ws["features"][ws["test"][:2]]
 
@@ -105,25 +104,16 @@ def set_target(node: Any, target: np.ndarray, timeout: float = 60.0) -> Any:
     return helpers.call_service(node, SetTarget, f"{NAMESPACE}/learner/set_target", req, timeout)
 
 
-def warm_up(node: Any, target: np.ndarray, timeout: float = STARTUP) -> int:
-    """Reproduce ``target`` until cpg_node applies the learner's action; returns the attempts.
-
-    For a few seconds after start-up learner_node already sees cpg_node's subscription while
-    cpg_node has not matched the learner's writer yet, and the volatile cpg/params are lost
-    (see softarm_bringup.demo.warm_up). cpg_node's parameters show the action in force.
-    """
+def applied_first_time(node: Any, target: np.ndarray) -> None:
+    """One reproduce request, and cpg_node's parameters show its action in force: learner_node
+    confirms every action it publishes, so no request is lost to DDS discovery after start-up."""
     client = AsyncParameterClient(node, f"{NAMESPACE}/cpg_node")
     assert client.wait_for_services(10.0)
-    deadline = time.monotonic() + timeout
-    for attempt in itertools.count(1):
-        response = set_target(node, target)
-        assert response.success, response.message
-        future = client.get_parameters(["amplitude_1", "amplitude_2", "amplitude_3"])
-        helpers.spin_until(node, future.done, 10.0, "cpg_node's parameters")
-        if [v.double_value for v in future.result().values] == list(response.cpg_params[:3]):
-            return attempt
-        assert time.monotonic() < deadline, f"cpg_node never applied learner_node's action ({attempt} requests)"
-    raise AssertionError("unreachable")
+    response = set_target(node, target)
+    assert response.success, response.message
+    future = client.get_parameters(["amplitude_1", "amplitude_2", "amplitude_3"])
+    helpers.spin_until(node, future.done, 10.0, "cpg_node's parameters")
+    assert [v.double_value for v in future.result().values] == list(response.cpg_params[:3])
 
 
 @dataclass
@@ -146,7 +136,7 @@ def realtime(trained: Path, env: dict[str, str], tmp_path_factory: pytest.TempPa
         time_scale=0.0, policy_file=trained / "policy.npz", estimator_rate_hz=0.0, frequency_hz=FREQUENCY
     )
     bag = base / "bag"
-    warm, target = held_out_targets(trained)
+    first, target = held_out_targets(trained)
     rclpy.init()
     node = rclpy.create_node("softarm_recorder_test")
     recorder = None
@@ -170,7 +160,7 @@ def realtime(trained: Path, env: dict[str, str], tmp_path_factory: pytest.TempPa
             STARTUP,
             lambda: f"the graph (missing {graph_missing(node, config)}, counts {counts})",
         )
-        print(f"real time: warm-up took {warm_up(node, warm)} reproduce request(s)")
+        applied_first_time(node, first)
         response = set_target(node, target)
         assert response.success, response.message
         # 1.5 more periods of the applied action (stamps are the wall-clock ROS time here).
@@ -206,7 +196,7 @@ def test_the_bag_holds_the_graph_topics(realtime: RealTimeRun) -> None:
     dt = np.diff([stamp_to_seconds(c.header.stamp) for c in commands])
     # The CPG's 100 Hz timer on the wall clock: a loaded machine can make ticks late, never early.
     assert np.all(dt > 0) and np.median(dt) >= 0.01 - 2e-3, np.median(dt)
-    # The learner's last action (after the warm-up's), exactly as the response reports it.
+    # The learner's last action (after the first request's), exactly as the response reports it.
     params = [m for _, m in data[f"{NAMESPACE}/cpg/params"]]
     assert len(params) >= 2
     np.testing.assert_array_equal(params[-1].data, realtime.response.cpg_params)
@@ -277,7 +267,7 @@ def test_sim_time_reaches_the_same_features(
         STARTUP,
         lambda: f"the sim-time graph (missing {graph_missing(node, config)})",
     )
-    print(f"sim time: warm-up took {warm_up(node, held_out_targets(trained)[0])} reproduce request(s)")
+    applied_first_time(node, held_out_targets(trained)[0])
 
     def sim_now() -> float:
         return nanoseconds_to_seconds(node.get_clock().now().nanoseconds)

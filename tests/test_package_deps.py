@@ -152,3 +152,23 @@ def test_the_checker_sees_function_local_imports(tmp_path: Path) -> None:
     assert [rosdep_key(m) for _, m in imports(src)] == [None, "python3-yaml", "python3-scipy"]
     with pytest.raises(KeyError):
         rosdep_key("not_a_known_module")
+
+
+# Declared dependencies a package must not have, whatever it imports: the arrows the design forbids
+# (docs/DESIGN.md, "Package dependencies"); tests/test_architecture.py checks the imports themselves.
+FORBIDDEN_DEPENDS = {
+    "softarm_learner": {
+        "softarm_sim",
+        "softarm_experiment",
+        "softarm_bringup",
+        "softarm_drivers",
+        "python3-mujoco-pip",
+    },
+    "softarm_core": {p.name for p in PACKAGES} - {"softarm_core"},
+}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN_DEPENDS))
+def test_no_forbidden_declared_dependency(package: str) -> None:
+    deps = declared(REPO / package)["test"]
+    assert not deps & FORBIDDEN_DEPENDS[package], f"{package}/package.xml declares {deps & FORBIDDEN_DEPENDS[package]}"

@@ -35,7 +35,7 @@ from softarm_learner.policy import Policy, PolicyError
 from .demo_graph import GraphClient, record_joint_states
 from .demo_policy import Targets, ensure_policy, load_targets, trained_policy
 from .demo_report import write_outputs
-from .demo_requests import learn_worst, reproduce_targets, warm_up
+from .demo_requests import learn_worst, reproduce_targets
 from .demo_rows import Row, log
 from .description import DEFAULT_POLICY, DEFAULT_TRAIN_ARGS, SIM_FIDELITIES, RigConfig, RigError
 from .processes import Rig, Supervisor, own_dds_scope
@@ -51,7 +51,6 @@ __all__ = [
     "own_dds_scope",
     "run",
     "trained_policy",
-    "warm_up",
 ]
 
 
@@ -230,7 +229,6 @@ def _demo(args: argparse.Namespace, env: dict[str, str], running: _Running, scra
     )
     graph.wait_ready(rig, args.startup_timeout)
     log(f"rig up after {time.monotonic() - wall0:.1f} s; {args.targets} held-out targets, policy {policy_path}")
-    warm_up(graph, rig, targets, args, frequency)
     rows = reproduce_targets(graph, rig, targets, args, frequency, "sim" if config.sim_time else "wall")
     rows += learn_worst(graph, rig, rows, args, frequency)
     # Everything recorded: stop the graph before the plotting (it needs the CPU more).

@@ -1,4 +1,4 @@
-"""softarm-demo's requests through the graph: the warm-up, one request with the steady window
+"""softarm-demo's requests through the graph: one request with the steady window
 recorded after it and the check that the arm made the applied action's motion, and the demo's
 sequence (the held-out targets reproduced, then one learn request on the worst of them).
 """
@@ -6,9 +6,7 @@ sequence (the held-out targets reproduced, then one learn request on the worst o
 from __future__ import annotations
 
 import argparse
-import itertools
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -19,7 +17,6 @@ from .demo_graph import GraphClient
 from .demo_plots import align_axis, aligned_ideal, reference_fidelity
 from .demo_policy import Targets
 from .demo_rows import Row, log
-from .description import RigError
 from .processes import Rig
 
 # The recorded steady motion must be the applied action's exact steady state (kinematic
@@ -73,52 +70,16 @@ def learn_worst(graph: GraphClient, rig: Rig, rows: list[Row], args: argparse.Na
 def run_request(
     graph: GraphClient, rig: Rig, row: Row, args: argparse.Namespace, frequency: float, **fields: Any
 ) -> None:
-    for attempt in (1, 2):
-        graph.call(row, rig, args.request_timeout, **fields)
-        # The arm keeps the last action: record a steady window of it after the response.
-        until = row.t_response + args.record_periods / frequency
-        rig.wait(
-            lambda u=until: graph.latest_stamp() >= u, args.request_timeout, f"{args.record_periods:g} periods of poses"
-        )
-        row.t_end = until
-        gap, how = motion_gap(row, graph, args.record_periods, frequency, reference_fidelity(rig.config.fidelity))
-        if not row.success or gap <= MOTION_TOLERANCE_M:
-            return
-        why = f"the recorded motion is {how}: its cpg/params never reached cpg_node?"
-        if row.mode != "reproduce" or attempt == 2:
-            row.success, row.message = False, f"{row.message}; {why}"
-            return
-        log(f"    warning: {why} Sending the request again.")
-
-
-def warm_up(graph: GraphClient, rig: Rig, targets: Targets, args: argparse.Namespace, frequency: float) -> None:
-    """Reproduce the first target until the arm follows the learner's action.
-
-    learner_node sees cpg_node's subscription (and publishes) before cpg_node's DDS participant
-    has matched the learner's writer; volatile cpg/params sent meanwhile are lost, for up to a
-    few seconds after start-up. Not a demo row: only once this works are requests measured.
-    """
-    deadline = time.monotonic() + args.startup_timeout
-    for attempt in itertools.count(1):
-        row = Row("warm-up", "reproduce", int(targets.indices[0]), targets.features[0], targets.actions[0])
-        graph.call(row, rig, args.request_timeout)
-        if not row.success:
-            raise RigError(f"warm-up request failed: {row.message}")
-        row.t_end = row.t_response + args.record_periods / frequency
-        rig.wait(lambda r=row: graph.latest_stamp() >= r.t_end, args.request_timeout, "poses after the warm-up")
-        gap, how = motion_gap(row, graph, args.record_periods, frequency, reference_fidelity(rig.config.fidelity))
-        if gap <= MOTION_TOLERANCE_M:
-            log(f"warm-up: the arm follows the learner's actions (after {attempt} request(s))")
-            return
-        if time.monotonic() > deadline:
-            raise RigError(
-                f"the arm does not follow learner_node's actions ({how}) after {attempt} warm-up "
-                "requests: is cpg_node receiving cpg/params?"
-            )
-        log(
-            f"warm-up: request {attempt}'s action did not reach the arm ({how}; DDS discovery still in "
-            "progress?); again"
-        )
+    graph.call(row, rig, args.request_timeout, **fields)
+    # The arm keeps the last action: record a steady window of it after the response.
+    until = row.t_response + args.record_periods / frequency
+    rig.wait(lambda: graph.latest_stamp() >= until, args.request_timeout, f"{args.record_periods:g} periods of poses")
+    row.t_end = until
+    # learner_node confirms every action through cpg_node's parameters before it measures, so a
+    # recorded motion far from the action's is a fault of the graph, reported, not retried.
+    gap, how = motion_gap(row, graph, args.record_periods, frequency, reference_fidelity(rig.config.fidelity))
+    if row.success and gap > MOTION_TOLERANCE_M:
+        row.success, row.message = False, f"{row.message}; the recorded motion is {how}"
 
 
 def motion_gap(

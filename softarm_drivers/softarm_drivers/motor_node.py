@@ -93,8 +93,8 @@ PARAMS = [
     Param("max_consecutive_errors", 3, "failed cycles in a row before the port is reopened", (1, 1000), read_only=True),
     Param("reconnect_min_delay", 0.5, "first reconnect back-off, s", (0.01, 60.0), read_only=True),
     Param("reconnect_max_delay", 5.0, "longest reconnect back-off, s", (0.01, 600.0), read_only=True),
-    # 500 ms like command_timeout: at 100 ms a starved host (load 10 on 2 cores) tripped it every few
-    # seconds, each trip stopping the arm mid-trial; half a second still stops a killed driver's motors.
+    # 500 ms like command_timeout: a host starved of CPU can miss a 100 ms deadline and stop the arm
+    # mid-trial; half a second still stops a killed driver's motors (docs/results.md has the runs).
     Param(
         "bus_watchdog_ms",
         500,

@@ -1,4 +1,4 @@
-"""Issue 8: using every workspace trial (the actor fit, the local-linear inverse) and a learn mode
+"""Using every workspace trial (the actor fit, the local-linear inverse) and a learn mode
 that never leaves things worse (the best iteration reported, Broyden/LM refinement)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_experiment.config import ExperimentConfig
 from softarm_experiment.experiment import (
-    ExperimentConfig,
     build_workspace,
     evaluate,
     learn_target,

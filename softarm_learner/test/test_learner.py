@@ -242,7 +242,7 @@ def test_policy_with_mismatched_weights_is_refused(tmp_path):
         Policy.load(path)
 
 
-# --- issue 10: corrupt, non-finite and mis-shaped policy files, and what saving leaves -------------
+# --- corrupt, non-finite and mis-shaped policy files, and what saving leaves -------------
 def _rewrite(path: Path, header_edit=None, **arrays) -> None:
     """Rewrite a saved policy with its header edited and/or arrays replaced."""
     with np.load(path) as data:

@@ -1,4 +1,4 @@
-"""A physics twin of the tendon-driven arm in MuJoCo (docs/DESIGN.md §5, issue 8 item 1).
+"""A physics twin of the tendon-driven arm in MuJoCo (docs/DESIGN.md §5).
 
 Plain numpy + mujoco, no ROS. :func:`softarm_sim.twin_mjcf.build_mjcf` writes an MJCF model from
 an :class:`~softarm_core.layout.ArmLayout` and a :class:`~softarm_sim.twin_params.TwinParams` set

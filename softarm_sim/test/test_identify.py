@@ -1,4 +1,4 @@
-"""softarm-identify (issue 8, item 4): the excitation, the fit on a simulated mismatched arm, the
+"""softarm-identify: the excitation, the fit on a simulated mismatched arm, the
 overlay and softarm-experiment's use of it, bags, and the bad inputs that must write nothing."""
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from softarm_sim.plant import CalibratedExactPlant
 pytestmark = pytest.mark.unit
 
 DELAY_S = 0.1  # sim_node's command_delay_s
-# The hidden arm: the issue's mismatch (L0 +10 %, d -10 %, b = 0.015 m, a weak actuator) plus
+# The hidden arm: bench_transfer's mismatch (L0 +10 %, d -10 %, b = 0.015 m, a weak actuator) plus
 # offsets, a 50 ms lag and a tracker frame turned and shifted.
 TRUTH = SimModel(
     ArmLayout((ModuleGeometry(0.275, 0.045, 0.015),)),
