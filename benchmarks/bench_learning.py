@@ -21,8 +21,8 @@ from pathlib import Path
 import checkout  # noqa: F401 (the checkout's packages first on sys.path)
 import numpy as np
 
+from softarm_experiment.config import ExperimentConfig
 from softarm_experiment.experiment import (
-    ExperimentConfig,
     ExperimentResult,
     TrainingLog,
     build_workspace,

@@ -28,8 +28,8 @@ import numpy as np
 
 from softarm_core.layout import ArmLayout, ModuleGeometry
 from softarm_cpg.network import CPGConfig
+from softarm_experiment.config import ExperimentConfig
 from softarm_experiment.experiment import (
-    ExperimentConfig,
     build_workspace,
     evaluate,
     init_from_workspace,

@@ -146,7 +146,8 @@ def identify_plant(
     plant: str, duration_s: float, seed: int, work: Path, retrain_args: dict[str, Any]
 ) -> dict[str, Any]:
     """Excite the plant's streaming arm, identify, write the overlay, retrain on it."""
-    from softarm_experiment.experiment import ExperimentConfig, run_experiment
+    from softarm_experiment.config import ExperimentConfig
+    from softarm_experiment.experiment import run_experiment
     from softarm_sim.arm import SimulatedArm
     from softarm_sim.identify import identify
     from softarm_sim.identify_excitation import ExcitationDesign, excitation

@@ -25,7 +25,6 @@ MAX_FUNCTION_LINES = 60
 # taken out.
 FILE_ALLOWLIST = {
     "benchmarks/bench_transfer.py",
-    "softarm_experiment/softarm_experiment/experiment.py",
 }
 FUNCTION_ALLOWLIST = {
     "benchmarks/bench_estimators.py::main",
@@ -36,7 +35,6 @@ FUNCTION_ALLOWLIST = {
     "benchmarks/bench_transfer.py::graph_sessions",
     "benchmarks/bench_transfer.py::main",
     "benchmarks/bench_twin.py::main",
-    "softarm_experiment/softarm_experiment/cli.py::build_parser",
 }
 
 

@@ -15,7 +15,8 @@ from softarm_core.layout import ArmLayout
 from softarm_learner.spaces import AMPLITUDE_M, INTER_MODULE_DEG, PHASE_21_DEG, PHASE_31_DEG, ActionSpace
 from softarm_learner.workspace_fit import INIT_CHOICES
 
-from .experiment import FEATURE_SOURCES, FIDELITIES, ExperimentConfig, ExperimentResult, run_experiment
+from .config import FEATURE_SOURCES, FIDELITIES, ExperimentConfig
+from .experiment import ExperimentResult, run_experiment
 
 # --quick: the same protocol on a smaller workspace and budget; well under a minute here.
 QUICK = {"workspace_size": 600, "epochs": 4, "first_iterations": 200, "later_iterations": 20}
@@ -41,7 +42,18 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"reduced budget for a fast check ({', '.join(f'{k}={v}' for k, v in QUICK.items())}); "
         "explicit options override it",
     )
-    g = p.add_argument_group("protocol")
+    add_protocol_arguments(p.add_argument_group("protocol"), d)
+    add_learner_arguments(p.add_argument_group("learner"), d)
+    simulator = p.add_argument_group("simulator")
+    add_arm_arguments(simulator, d)
+    add_action_range_arguments(simulator)
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    return p
+
+
+def add_protocol_arguments(g: argparse._ArgumentGroup, d: ExperimentConfig) -> None:
+    """The workspace, split and training schedule (unset budgets: --quick's or the paper's)."""
     g.add_argument("--workspace-size", type=int, help=f"number of random actions in SD (default {d.workspace_size})")
     g.add_argument("--test-fraction", type=float, default=d.test_fraction, help="share of SD held out as SD2")
     g.add_argument("--epochs", type=int, help=f"presentations of every SD1 target (default {d.epochs})")
@@ -60,7 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--threshold", type=float, default=d.threshold, help="a target ends early once its error |R| falls below this"
     )
-    g = p.add_argument_group("learner")
+
+
+def add_learner_arguments(g: argparse._ArgumentGroup, d: ExperimentConfig) -> None:
+    """The policy's features, exploration and starting point."""
     g.add_argument(
         "--rbf-centers",
         type=int,
@@ -92,7 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--no-hindsight", action="store_true", help="disable hindsight relabelling (the paper's plain CACLA)"
     )
-    g = p.add_argument_group("simulator")
+
+
+def add_arm_arguments(g: argparse._ArgumentGroup, d: ExperimentConfig) -> None:
+    """Which simulated arm a trial runs on and what measures it."""
     g.add_argument(
         "--sim-params",
         type=Path,
@@ -122,6 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="modules of the arm in series (three tendons each): the CPG has 3N oscillators and "
         "the action 6N-1 components",
     )
+
+
+def add_action_range_arguments(g: argparse._ArgumentGroup) -> None:
+    """The action box every random workspace action is drawn from."""
     g.add_argument(
         "--amplitude-range",
         type=float,
@@ -154,9 +176,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=INTER_MODULE_DEG,
         help="with --modules > 1: phase of each later module's tendon 1 relative to oscillator 1 (degrees)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    return p
 
 
 def config_from_args(args: argparse.Namespace) -> ExperimentConfig:

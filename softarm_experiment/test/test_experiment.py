@@ -12,8 +12,8 @@ import pytest
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
 from softarm_experiment.cli import main
+from softarm_experiment.config import ExperimentConfig
 from softarm_experiment.experiment import (
-    ExperimentConfig,
     build_workspace,
     evaluate,
     make_plant,

@@ -11,7 +11,8 @@ import pytest
 
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import CPGConfig
-from softarm_experiment.experiment import ExperimentConfig, build_workspace, new_policy
+from softarm_experiment.config import ExperimentConfig
+from softarm_experiment.experiment import build_workspace, new_policy
 from softarm_learner.cacla import Exploration
 from softarm_learner.policy import Policy
 from softarm_learner.reward import error
