@@ -24,7 +24,6 @@ MAX_FUNCTION_LINES = 60
 # needs the code split instead. An entry that no longer offends is reported (a warning) so it is
 # taken out.
 FILE_ALLOWLIST = {
-    "benchmarks/bench_transfer.py",
 }
 FUNCTION_ALLOWLIST = {
     "benchmarks/bench_estimators.py::main",
@@ -32,8 +31,6 @@ FUNCTION_ALLOWLIST = {
     "benchmarks/bench_graph.py::run_phase",
     "benchmarks/bench_refine.py::main",
     "benchmarks/bench_reliability.py::run",
-    "benchmarks/bench_transfer.py::graph_sessions",
-    "benchmarks/bench_transfer.py::main",
     "benchmarks/bench_twin.py::main",
 }
 
