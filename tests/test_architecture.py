@@ -23,8 +23,7 @@ MAX_FUNCTION_LINES = 60
 # Today's offenders, while their splits are under way. This list may only shrink: a new entry
 # needs the code split instead. An entry that no longer offends is reported (a warning) so it is
 # taken out.
-FILE_ALLOWLIST = {
-}
+FILE_ALLOWLIST: set[str] = set()
 FUNCTION_ALLOWLIST = {
     "benchmarks/bench_estimators.py::main",
     "benchmarks/bench_graph.py::main",
