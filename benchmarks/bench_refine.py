@@ -58,7 +58,7 @@ def trained_policy(workspace_size: int, seed: int, train: bool):
     return policy
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="20 targets, a 1200-pair workspace (CI-sized)")
     p.add_argument("--targets", type=int, help="held-out targets (default 40, --quick 20)")
@@ -70,7 +70,42 @@ def main(argv: list[str] | None = None) -> int:
         help="policy: the paper's CACLA + hindsight protocol instead of the workspace fit",
     )
     p.add_argument("--json", type=Path, help="also write the figures here")
-    args = p.parse_args(argv)
+    return p
+
+
+def refine_row(policy, arm: ExactPlant, targets: np.ndarray, refine: str, budget: int, seed: int) -> dict:
+    """Learn sessions with one refiner, each target from a fresh copy of the policy."""
+    settings = LearnSettings(rate=0.2, exploration=Exploration(0.1, 0.2, 22.0), hindsight=True, refine=refine)
+    trials, best = [], []
+    t0 = time.process_time()
+    for i, target in enumerate(targets):
+        s = learn_target(
+            copy.deepcopy(policy),
+            arm,
+            target,
+            np.random.default_rng(seed + i),
+            budget,
+            settings,
+            TOLERANCE,
+        )
+        out = s.outcome()
+        trials.append(out.best_iteration if out.error < TOLERANCE else budget + 1)
+        best.append(out.error)
+    t = np.array(trials)
+    return {
+        "median_trials": float(np.median(t)),
+        "max_trials": int(t.max()),
+        "reached": int(np.sum(t <= budget)),
+        "within_8": int(np.sum(t <= 8)),
+        "total_trials": int(t.clip(max=budget).sum()),
+        "mean_best_error": float(np.mean(best)),
+        "trials": t.tolist(),
+        "cpu_s": time.process_time() - t0,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     n_targets = args.targets or (20 if args.quick else 40)
     print("training the nominal policy ...", file=sys.stderr, flush=True)
     policy = trained_policy(1200 if args.quick else 3200, args.seed, args.train)
@@ -78,35 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     candidates = arm.measure(ExperimentConfig().actions.sample(20 * n_targets, np.random.default_rng(args.seed + 7)))
     targets = candidates[policy.knows(candidates, 0.0)][:n_targets]
     zero_shot, _ = evaluate(policy, arm, targets)
-    rows: dict[str, dict] = {}
-    for refine in REFINERS:
-        settings = LearnSettings(rate=0.2, exploration=Exploration(0.1, 0.2, 22.0), hindsight=True, refine=refine)
-        trials, best = [], []
-        t0 = time.process_time()
-        for i, target in enumerate(targets):
-            s = learn_target(
-                copy.deepcopy(policy),
-                arm,
-                target,
-                np.random.default_rng(args.seed + i),
-                args.budget,
-                settings,
-                TOLERANCE,
-            )
-            out = s.outcome()
-            trials.append(out.best_iteration if out.error < TOLERANCE else args.budget + 1)
-            best.append(out.error)
-        t = np.array(trials)
-        rows[refine] = {
-            "median_trials": float(np.median(t)),
-            "max_trials": int(t.max()),
-            "reached": int(np.sum(t <= args.budget)),
-            "within_8": int(np.sum(t <= 8)),
-            "total_trials": int(t.clip(max=args.budget).sum()),
-            "mean_best_error": float(np.mean(best)),
-            "trials": t.tolist(),
-            "cpu_s": time.process_time() - t0,
-        }
+    rows = {refine: refine_row(policy, arm, targets, refine, args.budget, args.seed) for refine in REFINERS}
     print(
         f"mismatched arm L0={MISMATCHED.rest_length} d={MISMATCHED.actuator_radius} b={MISMATCHED.bias}; "
         f"{len(targets)} held-out targets; zero-shot error mean {zero_shot.mean():.4f} median "

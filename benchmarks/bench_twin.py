@@ -31,7 +31,7 @@ from softarm_sim.fidelity import KINEMATIC  # noqa: E402 (after the path set-up)
 from softarm_sim.pcc import tip_position  # noqa: E402 (after the path set-up)
 from softarm_sim.plant import ExactPlant  # noqa: E402 (after the path set-up)
 from softarm_sim.twin import Twin, TwinPlant  # noqa: E402 (after the path set-up)
-from softarm_sim.twin_params import load_params  # noqa: E402
+from softarm_sim.twin_params import TwinParams, load_params  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,9 +48,15 @@ def main(argv: list[str] | None = None) -> int:
         f"twin: {layout.describe()}, {params.segments} segments/module, dt {params.timestep_s * 1e3:g} ms, "
         f"{params.mounting} at {params.gravity_m_s2:g} m/s^2"
     )
-
-    # 1. quasi-static bend
     twin = Twin(layout, params)
+    quasi_static_bend(twin, layout)
+    sim_s, cpu_s = steady_response(layout, params, args.actions, rng)
+    speed(twin, sim_s, cpu_s, args.actions)
+    return 0
+
+
+def quasi_static_bend(twin: Twin, layout: ArmLayout) -> None:
+    """1. The twin's tip after a 1.5 s hold against PCC's, for a few shortenings."""
     print("\nquasi-static tip (1.5 s hold) vs PCC, mm:")
     for x in ([0.01, 0, 0], [0, 0.02, 0], [0.03, 0.01, 0.0], [0.04, 0.0, 0.02]):
         xs = np.tile(np.array(x, dtype=float), layout.n_modules)
@@ -61,16 +67,20 @@ def main(argv: list[str] | None = None) -> int:
             f"  |gap| {np.linalg.norm(p_twin - p_pcc) * 1e3:.2f} mm, lateral ratio {lat_t / lat_p:.3f}"
         )
 
-    # 2. steady 1 Hz response
+
+def steady_response(
+    layout: ArmLayout, params: TwinParams, n_actions: int, rng: np.random.Generator
+) -> tuple[float, float]:
+    """2. Steady 1 Hz features, twin trials against PCC's exact ones; (sim s, CPU s) of the trials."""
     cpg = CPGConfig()
     space = ActionSpace.for_layout(layout)
     exact = ExactPlant(cpg, layout, KINEMATIC)
     ranges = amplitude_ranges(exact.measure(space.sample(3200, rng)))
-    actions = space.sample(args.actions, rng)
+    actions = space.sample(n_actions, rng)
     pcc = exact.measure(actions)
     plant = TwinPlant(cpg, layout, LockInEstimator, rng, params)
     errors, sim_s, cpu_s = [], 0.0, 0.0
-    print(f"\nsteady 1 Hz features, twin vs PCC over {args.actions} random actions of the paper's box:")
+    print(f"\nsteady 1 Hz features, twin vs PCC over {n_actions} random actions of the paper's box:")
     for a, f_pcc in zip(actions, pcc, strict=True):
         t0, c0 = plant.time, time.process_time()
         f_twin = plant.measure_one(a)
@@ -87,8 +97,11 @@ def main(argv: list[str] | None = None) -> int:
         f"feature error |R| twin vs PCC: mean {np.nanmean(err):.4f}, max {np.nanmax(err):.4f} "
         f"({np.sum(~np.isfinite(err))} unsettled)"
     )
+    return sim_s, cpu_s
 
-    # 3. speed
+
+def speed(twin: Twin, sim_s: float, cpu_s: float, n_actions: int) -> None:
+    """3. Real-time factors on one core: physics alone, and the whole trials of step 2."""
     twin.reset()
     c0 = time.process_time()
     for _ in range(1000):  # 10 s: batches of 10 steps, as the 100 Hz control loop does
@@ -97,9 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"\nspeed (one core): physics alone {10.0 / phys:.1f}x real time ({phys / 10.0 * 1e3:.1f} ms CPU per "
         f"simulated s); whole trials (CPG + twin + lock-in) {sim_s / cpu_s:.1f}x real time, "
-        f"{cpu_s / args.actions:.2f} s CPU per trial ({sim_s / args.actions:.1f} simulated s)"
+        f"{cpu_s / n_actions:.2f} s CPU per trial ({sim_s / n_actions:.1f} simulated s)"
     )
-    return 0
 
 
 if __name__ == "__main__":

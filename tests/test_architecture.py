@@ -28,9 +28,7 @@ FUNCTION_ALLOWLIST = {
     "benchmarks/bench_estimators.py::main",
     "benchmarks/bench_graph.py::main",
     "benchmarks/bench_graph.py::run_phase",
-    "benchmarks/bench_refine.py::main",
     "benchmarks/bench_reliability.py::run",
-    "benchmarks/bench_twin.py::main",
 }
 
 
