@@ -254,14 +254,10 @@ def reproduce_command(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    factories: dict[str, Callable[[float], StreamingEstimator]] = {
-        "lockin": lambda f: LockInEstimator(f, periods=args.lockin_periods),
-        "adaptive": lambda f: AdaptiveFourierEstimator(f),
-    }
+def trajectories(args: argparse.Namespace) -> list[Trajectory]:
+    """--trials trajectories of --source, one seeded generator for all."""
     rng = np.random.default_rng(args.seed)
-    trajs = [
+    return [
         SOURCES[args.source](
             rng,
             duration=args.duration,
@@ -275,8 +271,40 @@ def main(argv: list[str] | None = None) -> int:
         )
         for _ in range(args.trials)
     ]
+
+
+def estimator_row(
+    name: str, factory: Callable[[float], StreamingEstimator], trajs: list[Trajectory], args: argparse.Namespace
+) -> str:
+    """One estimator's line of the table: convergence, settling and cost over every trajectory."""
     period = 1.0 / args.frequency
     phase_tol = math.radians(args.phase_tol_deg)
+    times, settle_times, costs = [], [], []
+    for traj in trajs:
+        feats, settled, cost = run(factory(traj.frequency_hz), traj)
+        times.append(convergence_time(traj.t, feats, traj.features, args.amp_tol, phase_tol, args.tol_ref))
+        above = np.flatnonzero(settled >= SETTLED)
+        settle_times.append(traj.t[above[0]] if above.size else math.inf)
+        costs.append(cost)
+    upd = update_cost_us(factory(trajs[0].frequency_hz), trajs[0])
+    arr = np.array(times)
+    failed = int(np.count_nonzero(~np.isfinite(arr)))
+    med, worst = float(np.median(arr)), float(arr.max())
+    return (
+        f"{name:<10} {med:9.2f} {worst:9.2f} {med / period:9.2f} {worst / period:9.2f} "
+        f"{failed:>7d} {float(np.median(settle_times)):10.2f} {upd:10.1f} "
+        f"{float(np.median(costs)):10.1f}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    factories: dict[str, Callable[[float], StreamingEstimator]] = {
+        "lockin": lambda f: LockInEstimator(f, periods=args.lockin_periods),
+        "adaptive": lambda f: AdaptiveFourierEstimator(f),
+    }
+    trajs = trajectories(args)
+    period = 1.0 / args.frequency
     print(
         f"{args.trials} trajectories of {args.duration:g} s at {args.rate:g} Hz, "
         f"nu = {args.frequency:g} Hz (period {period:g} s), noise {args.noise * 1e3:g} mm, "
@@ -293,22 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     print(header)
     print("-" * len(header))
     for name in args.estimators:
-        times, settle_times, costs = [], [], []
-        for traj in trajs:
-            feats, settled, cost = run(factories[name](traj.frequency_hz), traj)
-            times.append(convergence_time(traj.t, feats, traj.features, args.amp_tol, phase_tol, args.tol_ref))
-            above = np.flatnonzero(settled >= SETTLED)
-            settle_times.append(traj.t[above[0]] if above.size else math.inf)
-            costs.append(cost)
-        upd = update_cost_us(factories[name](trajs[0].frequency_hz), trajs[0])
-        arr = np.array(times)
-        failed = int(np.count_nonzero(~np.isfinite(arr)))
-        med, worst = float(np.median(arr)), float(arr.max())
-        print(
-            f"{name:<10} {med:9.2f} {worst:9.2f} {med / period:9.2f} {worst / period:9.2f} "
-            f"{failed:>7d} {float(np.median(settle_times)):10.2f} {upd:10.1f} "
-            f"{float(np.median(costs)):10.1f}"
-        )
+        print(estimator_row(name, factories[name], trajs, args))
     print(
         f"\nmedian/worst s, T: time (s, periods) from which the features stay within tolerance;"
         f" failed: trials never converged for good.\nsettled s: median time to the first "
