@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -20,6 +21,7 @@ from graph_support import NS, STARTUP, TIME_SCALE, LearnerFactory, Probe, execut
 import helpers
 
 try:
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
     from softarm_interfaces.srv import SetTarget
@@ -277,3 +279,64 @@ def test_a_cpg_restarted_mid_session_never_yields_a_still_arm_iteration(
     assert resp.success or any(w in resp.message for w in ("cpg_node", "peak-to-peak")), resp.message
     assert proc.poll() is None
     assert math.isfinite(resp.error) or not resp.success
+
+
+# The arm follows each command sim_node's command_delay_s (0.1 s) after its stamp, and the motion
+# check's still tail is a tenth of the CPG's 1 s period: features stamped later than that after the
+# CPG's last command describe a window with no CPG driving the arm.
+ARM_FOLLOWS_S = 0.1
+STILL_TAIL_S = 0.1
+
+
+def test_a_cpg_killed_mid_trial_yields_no_iteration_after_the_kill(
+    graph: Graph,
+    own_learner: LearnerFactory,
+    trained: Path,
+    probe: Probe,
+    procs: helpers.ProcessManager,
+    workspace: dict[str, np.ndarray],
+) -> None:
+    """cpg_node dies by SIGKILL inside a learn trial's dead time: the arm holds its last command and
+    the simulator's clock runs on. No features of a window after the kill may count as an iteration,
+    however late joint_states arrive, and the request fails saying the arm is still (or stale)."""
+    commands: list[int] = []  # cpg/command stamps, sim ns: when the CPG was alive
+    sub = probe.node.create_subscription(
+        JointState,
+        f"{NS}/cpg/command",
+        lambda m: commands.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec),
+        1000,
+    )
+    t = held_out(workspace, 3)[1]
+    proc = own_learner(policy_file=trained / "policy.npz", iteration_timeout_s=6.0, save_on_shutdown=False)
+    try:
+        future = probe.call_async(
+            SetTarget, f"{NS}/learner/set_target", target_request(t, "learn", max_iterations=20, tolerance=1e-9)
+        )
+        probe.spin_until(
+            lambda: any(p["iteration"] == "1" and p.get("state") == "running" for p in probe.progress),
+            60.0,
+            "the first iteration",
+        )
+        # Half way through the next trial's 2 s dead time (sim time, as the CPG stamps it).
+        probe.spin_until(lambda: commands, 30.0, "cpg/command")
+        kill_after = commands[-1] + 1_000_000_000
+        probe.spin_until(lambda: commands[-1] >= kill_after, 30.0, "sim time 1 s into the next trial")
+        graph.kill_cpg()
+        probe.spin_until(future.done, 120.0, "the learn request's answer")
+    finally:
+        probe.node.destroy_subscription(sub)
+        graph.start_cpg()
+    resp = future.result()
+    last_command_s = max(commands) / 1e9
+    stamps = [float(x) for x in re.findall(r"trial measured: features stamped (\S+) s", procs.output(proc))]
+    errors = [float(p["error"]) for p in probe.progress if p["error"] != "nan"]
+    print(
+        f"CPG killed mid-trial (last command {last_command_s:.3f} s): {resp.message}; measured stamps "
+        f"{np.round(stamps, 3).tolist()}; iteration errors {np.round(errors, 3).tolist()}"
+    )
+    assert stamps, procs.output(proc)[-2000:]
+    late = [x for x in stamps if x > last_command_s + ARM_FOLLOWS_S + STILL_TAIL_S]
+    assert not late, f"features after the CPG died counted: {late} (last command {last_command_s:.3f} s)"
+    assert max(errors) < 2.0, errors  # a motionless arm's error is ~4
+    assert not resp.success and re.search(r"\b(still|stale): ", resp.message), resp.message
+    assert proc.poll() is None

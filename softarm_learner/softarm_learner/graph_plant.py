@@ -10,8 +10,11 @@ What counts as a measurement (a still arm looks settled too): cpg_node's /parame
 confirm the action *after* this trial published it (a dead CPG's last events do not count), its
 parameters must still hold it when the features arrive (a restarted CPG starts from its
 defaults), and, with the motion check (:mod:`softarm_learner.motion_check`), the tendons on
-joint_states must move with the commanded amplitude. Otherwise the trial fails
-(:class:`MeasurementFailed`) with a message that says which.
+joint_states covering the features' own window must show the tendons moving with the commanded
+amplitude. Otherwise the trial fails (:class:`MeasurementFailed`) with a message that starts with
+which: ``stale`` (no features newer than the action's dead time), ``unsettled`` (settledness
+below the threshold) or ``still`` (joint_states show a tendon not moving, or do not reach the
+features' stamp).
 
 Why the confirmation: a volatile sample sent while the CPG's subscription has not yet matched
 the publisher (discovery is not symmetric: the publisher may already count the subscriber) is
@@ -37,13 +40,15 @@ import numpy as np
 
 from softarm_core.layout import ArmLayout
 
-from .motion_check import motion_problem, period_window
+from .motion_check import measured_window, motion_problem
 from .target_session import MeasurementFailed
 
 POLL_S = 0.05  # wall-clock granularity of every wait (abort, clock and shutdown checks)
 REPUBLISH_S = 0.5  # wall time between re-publications of an action the CPG has not confirmed
 JOINT_HISTORY = 20000  # joint_states samples kept: > one CPG period at 1 kHz x time_scale 10
 DEFAULT_CPG_FREQUENCY_HZ = 1.0  # until cpg_node's frequency_hz shows on /parameter_events
+# What failed, the first word of a failure message (the motion check's is STILL).
+STALE, UNSETTLED = "stale", "unsettled"
 FEATURE_VALUES = 6  # Ax, Ay, Az, φYX, φZX, settledness (then optional labelled extras)
 
 Check = Callable[[], None]  # raises MeasurementAborted to give up the wait
@@ -199,6 +204,10 @@ class GraphPlant:
 
     def measure(self, action: np.ndarray, settings: PlantSettings, check: Check) -> np.ndarray:
         """Publish ``action``, then wait for settled features of the motion it makes."""
+        return self.measure_stamped(action, settings, check)[0]
+
+    def measure_stamped(self, action: np.ndarray, settings: PlantSettings, check: Check) -> tuple[np.ndarray, int]:
+        """:meth:`measure`, and the features' stamp (ns): the end of the window they describe."""
         deadline = time.monotonic() + settings.timeout_s
         self.apply(action, check, deadline, settings.timeout_s)
         # The dead time starts when the CPG is known to run the action, not when it was sent.
@@ -206,6 +215,10 @@ class GraphPlant:
             seq0 = self._feature_seq
         t_pub = self._now_ns()
         motion = ""  # why the latest settled features were not this action's motion
+        judged = ""  # the same, from the latest features whose window joint_states did cover
+        # Settled features whose window joint_states have not reached yet: judged again, not
+        # replaced by newer features (joint_states that lag steadily would never reach those).
+        pending: FeatureSample | None = None
         with self._features_cond:
             while True:
                 check()
@@ -216,8 +229,8 @@ class GraphPlant:
                     )
                 now = self._now_ns()
                 if now < t_pub:  # the clock jumped back (sim reset, bag loop): restart the dead time
-                    t_pub, seq0 = now, self._feature_seq
-                s = self._latest
+                    t_pub, seq0, pending = now, self._feature_seq, None
+                s = pending or self._latest
                 if (
                     s is not None
                     and s.seq > seq0
@@ -227,12 +240,13 @@ class GraphPlant:
                 ):
                     motion, again = self._motion_problem(action, s.stamp_ns, t_pub + settings.settle_ns, settings)
                     if not motion:
-                        return s.features.copy()
+                        return s.features.copy(), s.stamp_ns
+                    pending = s if again else None
                     if not again:
-                        seq0 = s.seq  # judge the next sample
+                        judged, seq0 = motion, s.seq  # judge the next sample
                 if time.monotonic() > deadline:
                     raise MeasurementFailed(
-                        f"{motion} (within {settings.timeout_s:g} s)"
+                        f"{judged or motion} (within {settings.timeout_s:g} s)"
                         if motion
                         else self._describe_wait(s, seq0, t_pub, settings)
                     )
@@ -260,10 +274,10 @@ class GraphPlant:
         if not settings.motion_check:
             return "", False
         period_ns = int(1e9 / self._cpg_frequency_hz)
-        # Only the last period is copied out under the lock: a pass over the whole history held it
-        # long enough for the joint_states callback to fall behind and drop samples.
+        # Only the judged window is copied out under the lock: a pass over the whole history held
+        # it long enough for the joint_states callback to fall behind and drop samples.
         with self._joints_lock:
-            newest, window = period_window(self._joints, stamp_ns, period_ns)
+            newest, window = measured_window(self._joints, stamp_ns, settled_ns, period_ns)
         return motion_problem(
             window,
             newest,
@@ -279,14 +293,23 @@ class GraphPlant:
     def _describe_wait(self, s: FeatureSample | None, seq0: int, t_pub: int, settings: PlantSettings) -> str:
         topic, timeout = self.names.features_topic, settings.timeout_s
         waited = (self._now_ns() - t_pub) / 1e9
+        settled_ns = t_pub + settings.settle_ns
         if s is None or s.seq <= seq0:
-            return f"no message on {topic} within {timeout:g} s (is estimator_node running?)"
+            return f"{STALE}: no message on {topic} within {timeout:g} s of the action (is estimator_node running?)"
         if waited * 1e9 < settings.settle_ns:
             return (
-                f"node clock advanced only {waited:.2f} s of the {settings.settle_ns / 1e9:g} s dead time within "
-                f"{timeout:g} s wall (sim time stalled, or settle_time_s too long for iteration_timeout_s?)"
+                f"{STALE}: node clock advanced only {waited:.2f} s of the {settings.settle_ns / 1e9:g} s dead time "
+                f"within {timeout:g} s wall (sim time stalled, or settle_time_s too long for iteration_timeout_s?)"
             )
-        return (
-            f"no settled features on {topic} within {timeout:g} s: last settledness {s.settledness:.3f} "
-            f"< settle_threshold {settings.threshold:g}"
-        )
+        if s.stamp_ns < settled_ns:
+            return (
+                f"{STALE}: no features on {topic} newer than the action's dead time within {timeout:g} s: the "
+                f"newest are stamped {(settled_ns - s.stamp_ns) / 1e9:.2f} s before it ended (is estimator_node "
+                f"running?)"
+            )
+        if s.settledness < settings.threshold:
+            return (
+                f"{UNSETTLED}: no settled features on {topic} within {timeout:g} s: last settledness "
+                f"{s.settledness:.3f} < settle_threshold {settings.threshold:g}"
+            )
+        return f"{UNSETTLED}: the features on {topic} are not finite ({np.round(s.features, 4).tolist()})"

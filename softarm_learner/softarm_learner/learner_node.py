@@ -59,7 +59,6 @@ from softarm_ros.contract import (
     LEARNER_SET_TARGET,
     PARAMETER_EVENTS,
     PARAMETER_EVENTS_QOS,
-    SENSOR_QOS,
     SERVICE_QOS,
     TOPIC_QOS,
     action_params,
@@ -81,6 +80,7 @@ from .target_session import SessionState, TargetSession
 # pre-empts the running one (whose call then returns within ~POLL_S), so a burst holds threads only
 # briefly; requests beyond the threads wait in the service queue (SERVICE_QOS), not lost.
 EXECUTOR_THREADS = 16
+JOINT_STATES_DEPTH = 200  # two periods of a 1 Hz CPG at sim_node's 100 Hz joint_states
 PROGRESS_LEVEL = {
     SessionState.FAILED: diagnostics.ERROR,
     SessionState.PREEMPTED: diagnostics.WARN,
@@ -135,12 +135,18 @@ class LearnerNode(Node):
         self.create_subscription(
             ParameterEvent, PARAMETER_EVENTS, self._on_parameter_event, PARAMETER_EVENTS_QOS, callback_group=graph_group
         )
-        # What the tendons do (sim_node / motor_node): the motion check's evidence.
+        # What the tendons do (sim_node / motor_node): the motion check's evidence. A group of its
+        # own, so requests, features and /clock never wait behind it nor it behind them. The depth
+        # bounds how far behind a busy executor can fall (depth / 100 Hz of sim time): keep-last
+        # drops the oldest samples, so what is processed stays recent, and two periods' depth
+        # lets a stalled reader catch up without a gap in the newest period. A window the samples
+        # have not reached yet is waited for, never judged from older samples (motion_check), so
+        # a lag costs time, not a bogus measurement.
         joints_sub = self.create_subscription(
             JointState,
             JOINT_STATES,
             self._on_joint_states,
-            SENSOR_QOS,
+            JOINT_STATES_DEPTH,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
         name = str(self._param("cpg_node"))
@@ -246,7 +252,12 @@ class LearnerNode(Node):
     # --- the graph -----------------------------------------------------------------------------
     def _measure(self, action: np.ndarray, session: TargetSession) -> np.ndarray:
         """One trial of ``session`` through the graph."""
-        return self._graph.measure(action, plant_settings(self._param), lambda: self._server.check(session))
+        features, stamp_ns = self._graph.measure_stamped(
+            action, plant_settings(self._param), lambda: self._server.check(session)
+        )
+        # Which window counted: what an operator (or a test) compares with when the arm moved.
+        self.get_logger().info(f"trial measured: features stamped {stamp_ns / 1e9:.3f} s")
+        return features
 
     def _on_features(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)

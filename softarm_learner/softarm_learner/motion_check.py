@@ -1,10 +1,15 @@
 """Whether the tendons move as an action commands: the evidence that settled features describe
 that action's motion, since a still arm looks settled too.
 
-Every tendon's peak-to-peak on joint_states over one CPG period must be 2·A within a relative
-tolerance. The period judged ends at the features' stamp, or at the newest joint_states sample
-if that is older: a loaded machine delivers joint_states late, and any period that ends after
-the dead time shows the motion the settled features describe. Pure functions, no ROS.
+The window judged is the features' own: from the end of the dead time (or one CPG period before
+the features' stamp, if that is earlier) to the features' stamp. It is never an older window: if
+the newest joint_states sample is older than the features' stamp, the motion of that window is
+not known yet and the features are judged again when joint_states catch up (a loaded machine
+delivers them late; motion from before the CPG stopped must not vouch for features after it).
+Each CPG period of the window, counted back from the stamp, must show every tendon's
+peak-to-peak at 2·A within a relative tolerance, and its last tenth must still show every tendon
+moving: a CPG that stops late in a period leaves a full swing in that period but a still tail.
+Pure functions, no ROS.
 """
 
 from __future__ import annotations
@@ -18,22 +23,30 @@ Sample = tuple[int, np.ndarray]  # (stamp ns, tendon positions m)
 MIN_SAMPLES = 5
 # The samples must span this share of a period: a few dropped samples still show the swing.
 MIN_COVERAGE = 0.8
+# The tail that must still move, as a share of a period, and how much: over a tenth of a period a
+# sine moves at least 1 - cos(0.1π) ≈ 4.9 % of A (at its peak), so 1 % of 2·A is a still tendon.
+TAIL = 0.1
+TAIL_MOTION = 0.01
+
+# What failed, the first word of a failure message: the learner's answer says which.
+STILL = "still"
 
 
-def period_window(history: Reversible[Sample], stamp_ns: int, period_ns: int) -> tuple[int | None, list[Sample]]:
-    """The newest sample's stamp (None: no samples) and, oldest first, the samples of the period
-    that ends at ``stamp_ns``, or at the newest sample if that is older. ``history`` is in stamp
-    order; it is walked from the newest back, so the cost is one period's samples, not all."""
+def measured_window(
+    history: Reversible[Sample], stamp_ns: int, settled_ns: int, period_ns: int
+) -> tuple[int | None, list[Sample]]:
+    """The newest sample's stamp (None: no samples) and, oldest first, the samples from
+    ``min(settled_ns, stamp_ns - period_ns)`` to ``stamp_ns``. ``history`` is in stamp order; it is
+    walked from the newest back, so the cost is the window's samples, not all."""
     newest: int | None = None
+    start = min(settled_ns, stamp_ns - period_ns)
     window: list[Sample] = []
-    end = stamp_ns
     for t, x in reversed(history):
         if newest is None:
             newest = t
-            end = min(stamp_ns, t)
-        if t < end - period_ns:
+        if t < start:
             break
-        if t <= end:
+        if t <= stamp_ns:
             window.append((t, x))
     window.reverse()
     return newest, window
@@ -51,31 +64,66 @@ def motion_problem(
     joint_names: Sequence[str],
     topic: str,
 ) -> tuple[str, bool]:
-    """Why the tendons' motion in ``window`` is not that of tendon ``amplitudes`` ('' = it is), and
-    whether to judge the same features again later (joint_states have not yet reached the end of
-    the dead time, ``settled_ns``)."""
-    if newest is None or newest < settled_ns:
-        lag = "none received" if newest is None else f"newest {(stamp_ns - newest) / 1e9:.2f} s before the features"
+    """Why the tendons' motion in ``window`` (:func:`measured_window`) is not that of tendon
+    ``amplitudes`` ('' = it is), and whether to judge the same features again later (joint_states
+    have not yet reached the features' stamp)."""
+    if newest is None or newest < stamp_ns:
+        lag = (
+            "none received"
+            if newest is None
+            else f"newest {newest / 1e9:.2f} s, {(stamp_ns - newest) / 1e9:.2f} s before the features' "
+            f"{stamp_ns / 1e9:.2f} s"
+        )
         return (
-            f"no {topic} after the dead time ({lag}): the motion cannot be checked (is sim_node or "
-            f"motor_node running? motion_check false skips it)"
+            f"{STILL}: {topic} stale ({lag}): the motion of the features' window cannot be checked "
+            f"(is sim_node or motor_node running? motion_check false skips it)"
         ), True
-    span = window[-1][0] - window[0][0] if window else 0
-    if len(window) < MIN_SAMPLES or span < MIN_COVERAGE * period_ns:
+    want = 2.0 * np.asarray(amplitudes, dtype=float)
+    start, end = min(settled_ns, stamp_ns - period_ns), stamp_ns
+    while True:  # each period back from the stamp; the oldest one may overlap the next
+        chunk = [(t, x) for t, x in window if max(end - period_ns, start) <= t <= end]
+        if problem := _period_problem(chunk, want, stamp_ns - end, period_ns, tolerance, joint_names, topic):
+            return problem, False
+        if end - period_ns <= start:
+            break
+        end = max(end - period_ns, start + period_ns)
+    tail = np.array([x for t, x in window if t >= stamp_ns - TAIL * period_ns])
+    ptp = tail.max(axis=0) - tail.min(axis=0) if len(tail) else np.zeros_like(want)
+    still = [j for j in range(len(want)) if want[j] > 0 and ptp[j] < TAIL_MOTION * want[j]]
+    if still:
+        names = ", ".join(joint_names[j] for j in still[:4])
         return (
-            f"no {topic} covering a CPG period before the features ({len(window)} samples over "
+            f"{STILL}: {names} not moving over the last {TAIL * period_ns / 1e9:.2f} s before the "
+            f"features (the CPG stopped driving the arm)"
+        ), False
+    return "", False
+
+
+def _period_problem(
+    chunk: Sequence[Sample],
+    want: np.ndarray,
+    before_ns: int,
+    period_ns: int,
+    tolerance: float,
+    joint_names: Sequence[str],
+    topic: str,
+) -> str:
+    span = chunk[-1][0] - chunk[0][0] if chunk else 0
+    where = "before the features" if before_ns == 0 else f"{before_ns / 1e9:.2f} s before the features"
+    if len(chunk) < MIN_SAMPLES or span < MIN_COVERAGE * period_ns:
+        return (
+            f"{STILL}: no {topic} covering the CPG period {where} ({len(chunk)} samples over "
             f"{span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked (samples "
             f"dropped? motion_check false skips it)"
-        ), False
-    x = np.array([x for _, x in window])
+        )
+    x = np.array([x for _, x in chunk])
     ptp = x.max(axis=0) - x.min(axis=0)
-    want = 2.0 * np.asarray(amplitudes, dtype=float)
     bad = [j for j in range(len(want)) if abs(ptp[j] - want[j]) > tolerance * want[j]]
     if not bad:
-        return "", False
+        return ""
     what = ", ".join(f"{joint_names[j]} {ptp[j] * 1e3:.2f} mm (2A = {want[j] * 1e3:.2f} mm)" for j in bad[:4])
     return (
-        f"the tendons do not move with the commanded amplitude: peak-to-peak over "
-        f"{period_ns / 1e9:g} s {what}, tolerance {tolerance:.0%} (arm still, CPG not driving it, or "
-        f"another action running)"
-    ), False
+        f"{STILL}: the tendons do not move with the commanded amplitude: peak-to-peak over the "
+        f"{period_ns / 1e9:g} s {where} {what}, tolerance {tolerance:.0%} (arm still, CPG not "
+        f"driving it, or another action running)"
+    )

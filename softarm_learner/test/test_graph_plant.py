@@ -17,7 +17,7 @@ import pytest
 
 from softarm_core.layout import ArmLayout
 from softarm_learner.graph_plant import GraphNames, GraphPlant, PlantSettings
-from softarm_learner.motion_check import motion_problem, period_window
+from softarm_learner.motion_check import measured_window, motion_problem
 from softarm_learner.target_session import MeasurementAborted, MeasurementFailed
 
 pytestmark = pytest.mark.unit
@@ -45,6 +45,10 @@ class FakeGraph:
     def __init__(self, *, cpg_alive: bool = True, moving: bool = True, settledness: float = 1.0) -> None:
         self.cpg_alive, self.moving, self.settledness = cpg_alive, moving, settledness
         self.features = True
+        self.feature_lag_ns = 0  # features stamped this long before now (an estimator that stopped)
+        self.joint_states = True
+        self.joint_lag_ns = 0  # joint_states delivered this much sim time late (a busy executor)
+        self._joint_queue: list[tuple[int, list[float]]] = []
         self.subscribers = 1
         self.now = 1_000_000_000
         self.published: list[np.ndarray] = []
@@ -80,9 +84,16 @@ class FakeGraph:
             t = self.now / 1e9
             swing = self._amplitudes * np.sin(2 * math.pi * t + np.array([0.0, 2.1, 4.2])) if self.moving else 0 * t
             by_name = dict(zip(("tendon_1", "tendon_2", "tendon_3"), np.broadcast_to(swing, (3,))))
-            self.plant.on_joint_states(self.joint_names, [by_name.get(n, 9.9) for n in self.joint_names], self.now)
+            if self.joint_states or self.now < 1_100 * MS:
+                self._joint_queue.append((self.now, [by_name.get(n, 9.9) for n in self.joint_names]))
+            while self._joint_queue and self._joint_queue[0][0] <= self.now - self.joint_lag_ns:
+                stamp, positions = self._joint_queue.pop(0)
+                self.plant.on_joint_states(self.joint_names, positions, stamp)
             if self.features and self.now % (100 * MS) == 0:
-                self.plant.on_features(np.array([*FEATURES, self.settledness]), [], self.now)
+                stamp = self.now - self.feature_lag_ns
+                self.plant.on_features(
+                    np.array([*FEATURES, self.settledness, stamp / 1e9]), [*"abcdef", "stamp"], self.now
+                )
 
     def stop(self) -> None:
         self._stop.set()
@@ -104,6 +115,12 @@ def test_a_trial_gives_the_settled_features_of_the_confirmed_action(graph: FakeG
     assert graph.now - start >= 1.2e9  # not before the dead time had passed on the node clock
 
 
+def test_joint_states_that_lag_steadily_are_waited_for(graph: FakeGraph) -> None:
+    graph.joint_lag_ns = 500 * MS  # newer features keep coming: the first settled ones are judged
+    features = graph.plant.measure(ACTION, settings(), no_abort)
+    np.testing.assert_array_equal(features, FEATURES)
+
+
 def test_hold_confirms_the_action_and_waits_the_dead_time(graph: FakeGraph) -> None:
     start = graph.now
     assert graph.plant.hold(ACTION, settings(settle_s=0.5), no_abort, settle=True) == "confirmed by /softarm/cpg_node"
@@ -123,9 +140,14 @@ def test_an_abort_gives_up_the_trial(graph: FakeGraph) -> None:
     [
         ("dead CPG", "/softarm/cpg_node did not confirm the action"),
         ("no subscriber", "no subscriber on /softarm/cpg/params (is cpg_node running?) within 0.7 s"),
-        ("still arm", "the tendons do not move with the commanded amplitude"),
-        ("unsettled", "last settledness 0.300 < settle_threshold 0.8"),
-        ("no estimator", "no message on /softarm/estimator/features within 0.7 s"),
+        ("still arm", "still: the tendons do not move with the commanded amplitude"),
+        (
+            "unsettled",
+            "unsettled: no settled features on /softarm/estimator/features within 0.7 s: last settledness 0.300",
+        ),
+        ("no estimator", "stale: no message on /softarm/estimator/features within 0.7 s"),
+        ("stale features", "stale: no features on /softarm/estimator/features newer than the action's dead time"),
+        ("stale joint_states", "still: /softarm/joint_states stale (newest"),
         ("CPG restarted", "parameters no longer hold the action during its measurement"),
     ],
 )
@@ -135,6 +157,8 @@ def test_a_trial_without_a_measurement_fails_and_says_why(fault: str, message: s
     )
     graph.subscribers = 0 if fault == "no subscriber" else 1
     graph.features = fault != "no estimator"
+    graph.feature_lag_ns = 60_000 * MS if fault == "stale features" else 0
+    graph.joint_states = fault != "stale joint_states"
     graph.restart_at = graph.now + 300 * MS if fault == "CPG restarted" else None
     try:
         with pytest.raises(MeasurementFailed) as failed:
@@ -179,7 +203,7 @@ def swing(amplitudes: np.ndarray, start_ns: int, end_ns: int, step_ns: int = 10 
 
 
 def judge(history: list, amplitudes: np.ndarray, stamp_ns: int, settled_ns: int) -> tuple[str, bool]:
-    newest, window = period_window(history, stamp_ns, 1_000_000_000)
+    newest, window = measured_window(history, stamp_ns, settled_ns, 1_000_000_000)
     return motion_problem(
         window,
         newest,
@@ -193,34 +217,57 @@ def judge(history: list, amplitudes: np.ndarray, stamp_ns: int, settled_ns: int)
     )
 
 
-def test_the_window_is_the_period_before_the_features_or_the_newest_sample() -> None:
+def still_after(history: list, stop_ns: int) -> list:
+    """The tendons held where they were at ``stop_ns`` (a CPG killed then), samples still coming."""
+    held = next(x for t, x in reversed(history) if t <= stop_ns)
+    return [(t, x if t <= stop_ns else held) for t, x in history]
+
+
+def test_the_window_runs_from_the_dead_time_or_a_period_before_to_the_features_stamp() -> None:
     history = swing(ACTION[:3], 0, 3_000 * MS)
-    newest, window = period_window(history, 2_500 * MS, 1_000 * MS)
+    newest, window = measured_window(history, 2_500 * MS, 2_000 * MS, 1_000 * MS)
     assert newest == 3_000 * MS and window[0][0] == 1_500 * MS and window[-1][0] == 2_500 * MS
-    newest, window = period_window(history, 9_000 * MS, 1_000 * MS)  # joint_states lag the features
-    assert window[0][0] == 2_000 * MS and window[-1][0] == 3_000 * MS
-    assert period_window([], 1, 1) == (None, [])
+    newest, window = measured_window(history, 2_500 * MS, 1_000 * MS, 1_000 * MS)  # features long after the dead time
+    assert window[0][0] == 1_000 * MS and window[-1][0] == 2_500 * MS
+    newest, window = measured_window(history, 9_000 * MS, 8_000 * MS, 1_000 * MS)  # joint_states lag the features
+    assert newest == 3_000 * MS and window == []
+    assert measured_window([], 1, 1, 1) == (None, [])
 
 
 def test_the_commanded_swing_passes() -> None:
     assert judge(swing(ACTION[:3], 0, 3_000 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS) == ("", False)
+    assert judge(swing(ACTION[:3], 0, 5_000 * MS), ACTION[:3], 4_900 * MS, 2_000 * MS) == ("", False)
 
 
 def test_a_weaker_swing_fails_naming_the_tendons() -> None:
     problem, again = judge(swing(ACTION[:3] * [1.0, 0.5, 0.0], 0, 3_000 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
-    assert not again and problem.startswith("the tendons do not move with the commanded amplitude")
+    assert not again and problem.startswith("still: the tendons do not move with the commanded amplitude")
     assert "tendon_2 12.00 mm (2A = 24.00 mm), tendon_3 0.00 mm (2A = 36.00 mm)" in problem
     assert "tendon_1" not in problem
 
 
-def test_joint_states_that_end_before_the_dead_time_are_judged_again_later() -> None:
+def test_joint_states_that_do_not_reach_the_features_stamp_are_waited_for_never_judged() -> None:
+    # The motion before the CPG stopped (1.5 s) must not vouch for features stamped after it.
     problem, again = judge(swing(ACTION[:3], 0, 1_500 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
-    assert again and "after the dead time (newest 1.40 s before the features)" in problem
+    assert again and problem.startswith("still: joint_states stale (newest 1.50 s, 1.40 s before the features' 2.90 s)")
+    problem, again = judge(swing(ACTION[:3], 0, 2_899 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
+    assert again and "stale" in problem
     problem, again = judge([], ACTION[:3], 2_900 * MS, 2_000 * MS)
     assert again and "none received" in problem
 
 
+def test_a_stop_inside_the_window_fails_as_still() -> None:
+    history = swing(ACTION[:3], 0, 5_000 * MS)
+    for stop_ns in (2_000 * MS, 3_500 * MS, 4_600 * MS, 4_850 * MS):  # any earlier period, or late in the last
+        problem, again = judge(still_after(history, stop_ns), ACTION[:3], 4_950 * MS, 2_000 * MS)
+        assert not again and problem.startswith("still: "), (stop_ns, problem)
+    problem, _ = judge(still_after(history, 4_850 * MS), ACTION[:3], 4_950 * MS, 2_000 * MS)
+    assert "not moving over the last 0.10 s" in problem
+    assert judge(still_after(history, 4_960 * MS), ACTION[:3], 4_950 * MS, 2_000 * MS) == ("", False)
+
+
 def test_too_few_samples_cannot_show_a_period() -> None:
     sparse = swing(ACTION[:3], 0, 3_000 * MS, step_ns=300 * MS)
-    problem, again = judge(sparse, ACTION[:3], 2_900 * MS, 2_000 * MS)
-    assert not again and "covering a CPG period" in problem and "3 samples over 0.60 s of 1 s" in problem
+    problem, again = judge(sparse, ACTION[:3], 2_700 * MS, 2_000 * MS)
+    assert not again and "covering the CPG period before the features" in problem
+    assert "4 samples over 0.90 s of 1 s" in problem
