@@ -43,8 +43,8 @@ from softarm_bringup.demo import (  # noqa: E402 (after the path set-up)
     load_targets,
     own_dds_scope,
     trained_policy,
-    warm_up,
 )
+from softarm_bringup.demo_policy import Targets  # noqa: E402 (after the path set-up)
 from softarm_learner.policy import Policy  # noqa: E402 (after the path set-up)
 from softarm_ros.stamps import stamp_to_seconds  # noqa: E402 (after the path set-up)
 
@@ -123,26 +123,17 @@ def run_phase(
     graph = None
     results: dict[str, Any] = {"time_scale": time_scale}
     targets = load_targets(policy.parent / "workspace.npz", args.repeats, args.seed)
-    # demo.warm_up's knobs
-    knobs = argparse.Namespace(startup_timeout=args.timeout, request_timeout=args.timeout, record_periods=1.0)
     try:
         rig.start_nodes(args.timeout)
         graph = GraphClient(None, sim, setup=None if sim else timing.setup)
         graph.wait_ready(rig, args.timeout)
-        warm_up(graph, rig, targets, knobs, frequency)
         if not sim:
             print(f"real time: timing the loops for {args.duration:g} s ...", file=sys.stderr, flush=True)
             timing.active = True
             end = time.monotonic() + args.duration
             rig.wait(lambda: time.monotonic() >= end, args.duration + 10.0, "the timing window")
         wall0, sim0 = time.monotonic(), graph.now()
-        rows = []
-        for j, target, action in zip(targets.indices, targets.features, targets.actions):
-            row = Row("reproduce", "reproduce", int(j), target, action)
-            graph.call(row, rig, args.timeout)
-            if not row.success:
-                raise RigError(f"reproduce request failed: {row.message}")
-            rows.append(row)
+        rows = reproduce_rows(graph, rig, targets, args.timeout)
         timing.active = False
         results["reproduce"] = {
             "wall_s": [r.wall_s for r in rows],
@@ -150,32 +141,7 @@ def run_phase(
             "error": [r.error for r in rows],
         }
         if sim and args.learn_iterations > 0:
-            worst = max(rows, key=lambda r: r.error)
-            tolerance = min(args.learn_tolerance, 0.5 * worst.error)  # as softarm-demo: something to learn
-            row = Row("learn", "learn", worst.sd_index, worst.target, worst.sd_action)
-            print(
-                f"sim time: a learn request (error {worst.error:.4f}, tolerance {tolerance:.4g}, "
-                f"<= {args.learn_iterations} iterations) ...",
-                file=sys.stderr,
-                flush=True,
-            )
-            graph.call(
-                row,
-                rig,
-                args.timeout * args.learn_iterations,
-                max_iterations=args.learn_iterations,
-                tolerance=tolerance,
-            )
-            results["learn"] = {
-                "wall_s": row.wall_s,
-                "sim_s": row.sim_s,
-                "iterations": row.iterations,
-                "tolerance": tolerance,
-                "error_before": worst.error,
-                "error": row.error,
-                "message": row.message,
-                "converged": row.message.startswith("converged"),
-            }
+            results["learn"] = learn_request(graph, rig, rows, args)
         if sim:
             results["clock_speed"] = (graph.now() - sim0) / (time.monotonic() - wall0)
         else:
@@ -187,11 +153,53 @@ def run_phase(
     return results
 
 
+def reproduce_rows(graph: GraphClient, rig: Rig, targets: Targets, timeout: float) -> list[Row]:
+    """A reproduce request per target, in order (RigError on the first that fails)."""
+    rows = []
+    for j, target, action in zip(targets.indices, targets.features, targets.actions):
+        row = Row("reproduce", "reproduce", int(j), target, action)
+        graph.call(row, rig, timeout)
+        if not row.success:
+            raise RigError(f"reproduce request failed: {row.message}")
+        rows.append(row)
+    return rows
+
+
+def learn_request(graph: GraphClient, rig: Rig, rows: list[Row], args: argparse.Namespace) -> dict[str, Any]:
+    """One learn request on the worst-reproduced target, until it converges or spends its budget."""
+    worst = max(rows, key=lambda r: r.error)
+    tolerance = min(args.learn_tolerance, 0.5 * worst.error)  # as softarm-demo: something to learn
+    row = Row("learn", "learn", worst.sd_index, worst.target, worst.sd_action)
+    print(
+        f"sim time: a learn request (error {worst.error:.4f}, tolerance {tolerance:.4g}, "
+        f"<= {args.learn_iterations} iterations) ...",
+        file=sys.stderr,
+        flush=True,
+    )
+    graph.call(
+        row,
+        rig,
+        args.timeout * args.learn_iterations,
+        max_iterations=args.learn_iterations,
+        tolerance=tolerance,
+    )
+    return {
+        "wall_s": row.wall_s,
+        "sim_s": row.sim_s,
+        "iterations": row.iterations,
+        "tolerance": tolerance,
+        "error_before": worst.error,
+        "error": row.error,
+        "message": row.message,
+        "converged": row.message.startswith("converged"),
+    }
+
+
 def fmt(p: dict[str, float]) -> str:
     return f"p50 {p['p50']:7.2f}  p99 {p['p99']:7.2f}  max {p['max']:7.2f}  (n={p['n']})"
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
@@ -214,14 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="targets, simulator and exploration seed")
     ap.add_argument("--timeout", type=float, default=60.0, help="wall s allowed for start-up and per request")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
-    args = ap.parse_args(argv)
-    env = own_dds_scope()
-    policy = trained_policy(args.policy, args.seed, env)
-    frequency = float(Policy.load(policy).metadata.get("frequency_hz", 1.0))
-    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
-        real = run_phase(args, env, policy, 0.0, Path(tmp) / "real", frequency)
-        simt = run_phase(args, env, policy, args.time_scale, Path(tmp) / "sim", frequency)
+    return ap
 
+
+def print_report(real: dict[str, Any], simt: dict[str, Any], args: argparse.Namespace, env: dict[str, str]) -> None:
     print(
         f"\nROS 2 graph on the simulated rig (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
         f"load {os.getloadavg()[0]:.1f})"
@@ -248,6 +252,17 @@ def main(argv: list[str] | None = None) -> int:
         f"sim-time speed-up: /clock at {simt['clock_speed']:.2f}x real time (asked {args.time_scale:g}x); "
         f"reproduce wall time {rw / sw:.1f}x shorter than in real time"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    env = own_dds_scope()
+    policy = trained_policy(args.policy, args.seed, env)
+    frequency = float(Policy.load(policy).metadata.get("frequency_hz", 1.0))
+    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
+        real = run_phase(args, env, policy, 0.0, Path(tmp) / "real", frequency)
+        simt = run_phase(args, env, policy, args.time_scale, Path(tmp) / "sim", frequency)
+    print_report(real, simt, args, env)
     rerun = ["python", "benchmarks/bench_graph.py", *(shlex.quote(a) for a in (argv or sys.argv[1:]))]
     print(f"\nrerun: {' '.join(rerun)}")
     if args.json:

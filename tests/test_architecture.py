@@ -25,8 +25,6 @@ MAX_FUNCTION_LINES = 60
 # taken out.
 FILE_ALLOWLIST: set[str] = set()
 FUNCTION_ALLOWLIST = {
-    "benchmarks/bench_graph.py::main",
-    "benchmarks/bench_graph.py::run_phase",
     "benchmarks/bench_reliability.py::run",
 }
 
