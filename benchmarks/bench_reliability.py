@@ -158,8 +158,6 @@ def set_string(attacker: Attacker, name: str, value: str) -> Any:
 
 
 def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path) -> dict[str, Any]:
-    from std_srvs.srv import Trigger
-
     pdir = work / "policies"
     pdir.mkdir()
     shutil.copy(policy, pdir / "policy.npz")
@@ -180,96 +178,11 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
             rig.wait(c.service_is_ready, args.timeout, "the learner's services")
         good = attacker.burst[0].call_async(request(targets[0]))  # warm-up: the CPG matched the learner
         wait_all(rig, [good], args.timeout)
-
-        # 1. the burst
-        burst = Tally()
-        reqs = [request(t) for t in targets]
-        for r in reqs[::2]:
-            r.amplitude_z = 5.0
-        futures = [c.call_async(r) for c, r in zip(attacker.burst, reqs)]
-        wait_all(rig, futures, args.timeout * 3)
-        for f in futures:
-            burst.add(f, f.done() and f.result().message.startswith("refused"), "burst")
-        out["burst"] = burst.row() | {"reproduced": sum(f.done() and f.result().success for f in futures)}
-
-        # 2. bad SetTarget inputs (one at a time: each must be answered)
-        t = targets[1]
-        bad = [
-            ("NaN amplitude", {"amplitude_x": math.nan}),
-            ("inf phase", {"phase_zx": math.inf}),
-            ("-inf amplitude", {"amplitude_y": -math.inf}),
-            ("negative amplitude", {"amplitude_y": -0.002}),
-            ("absurd amplitude", {"amplitude_z": 5.0}),
-            ("outside the policy", {"amplitude_x": 0.5}),
-            ("phase 1e17", {"phase_zx": 1e17}),
-            ("phase 1e300", {"phase_yx": 1e300}),
-            ("phase -100", {"phase_zx": -100.0}),
-            ("unknown mode", {"mode": "dance"}),
-            ("100 kB mode", {"mode": "x" * 100_000}),
-            ("negative tolerance", {"tolerance": -0.1}),
-            ("NaN tolerance", {"tolerance": math.nan}),
-        ]
-        inputs = Tally()
-        for what, fields in bad:
-            f = attacker.burst[0].call_async(request(t, **fields))
-            wait_all(rig, [f], args.timeout)
-            inputs.add(f, f.done() and f.result().message.startswith("refused"), what)
-            if f.done() and len(f.result().message) > 300:
-                raise RigError(f"{what}: a {len(f.result().message)}-character response")
-        f = attacker.burst[0].call_async(request(t, mode="learn", max_iterations=2**32 - 1, wait=False))
-        wait_all(rig, [f], args.timeout)
-        capped = f.done() and "capped" in f.result().message
-        inputs.add(f, False, "max_iterations 2^32-1")
-        stop = attacker.burst[1].call_async(request(t))  # pre-empts the capped learn request
-        wait_all(rig, [stop], args.timeout)
-        out["bad_inputs"] = inputs.row() | {"budget_capped": bool(capped)}
-
-        # 3. bad policy files, 4. paths outside policy_dir
-        files = corrupt_policies(pdir / "policy.npz", pdir)
-        policies = Tally()
-        for what, path in files.items():
-            p = set_string(attacker, "policy_file", str(path))
-            wait_all(rig, [p], args.timeout)
-            f = attacker.reload.call_async(Trigger.Request())
-            wait_all(rig, [f], args.timeout)
-            policies.add(f, f.done() and not f.result().success, what)
-        p = set_string(attacker, "policy_file", str(pdir / "policy.npz"))
-        wait_all(rig, [p], args.timeout)
-        f = attacker.reload.call_async(Trigger.Request())
-        wait_all(rig, [f], args.timeout)
-        out["bad_policies"] = policies.row() | {"good_reloaded": bool(f.done() and f.result().success)}
-        paths = Tally()
-        for name in ("policy_file", "save_file"):
-            for value in ("/etc/softarm.npz", str(pdir / ".." / "outside.npz"), "/tmp/elsewhere/policy.npz"):
-                p = set_string(attacker, name, value)
-                wait_all(rig, [p], args.timeout)
-                refused = p.done() and not p.result().results[0].successful
-                paths.sent += 1
-                paths.answered += p.done()
-                paths.refused += bool(refused)
-                paths.lost += not p.done()
-        out["paths_outside_policy_dir"] = paths.row()
-
-        # 5. soak
-        rss0, t_end, n, failed, lost = rss_kib(learner.pid), time.monotonic() + args.soak_s, 0, 0, 0
-        while time.monotonic() < t_end:
-            f = attacker.burst[n % BURST].call_async(request(targets[n % len(targets)]))
-            wait_all(rig, [f], args.timeout)
-            n += 1
-            if not f.done():
-                lost += 1
-            elif not f.result().success:
-                failed += 1
-        rss1 = rss_kib(learner.pid)
-        out["soak"] = {
-            "wall_s": args.soak_s,
-            "requests": n,
-            "failed": failed,
-            "lost": lost,
-            "rss_start_mib": rss0 / 1024,
-            "rss_end_mib": rss1 / 1024,
-            "rss_growth_mib": (rss1 - rss0) / 1024,
-        }
+        out["burst"] = attack_burst(rig, attacker, targets, args.timeout)
+        out["bad_inputs"] = attack_inputs(rig, attacker, targets[1], args.timeout)
+        out["bad_policies"] = attack_policies(rig, attacker, pdir, args.timeout)
+        out["paths_outside_policy_dir"] = attack_paths(rig, attacker, pdir, args.timeout)
+        out["soak"] = soak(rig, attacker, learner.pid, targets, args.soak_s, args.timeout)
         rig.check()
         out["crashes"] = 0
     except RigError as exc:
@@ -282,6 +195,111 @@ def run(args: argparse.Namespace, env: dict[str, str], policy: Path, work: Path)
             graph.close()
         rig.stop()
     return out
+
+
+def attack_burst(rig: Rig, attacker: Attacker, targets: np.ndarray, timeout: float) -> dict[str, Any]:
+    """1. Every burst client calls set_target at once, half of them with an absurd amplitude."""
+    burst = Tally()
+    reqs = [request(t) for t in targets]
+    for r in reqs[::2]:
+        r.amplitude_z = 5.0
+    futures = [c.call_async(r) for c, r in zip(attacker.burst, reqs)]
+    wait_all(rig, futures, timeout * 3)
+    for f in futures:
+        burst.add(f, f.done() and f.result().message.startswith("refused"), "burst")
+    return burst.row() | {"reproduced": sum(f.done() and f.result().success for f in futures)}
+
+
+def attack_inputs(rig: Rig, attacker: Attacker, t: np.ndarray, timeout: float) -> dict[str, Any]:
+    """2. Bad SetTarget inputs, one at a time: each must be answered, briefly."""
+    bad = [
+        ("NaN amplitude", {"amplitude_x": math.nan}),
+        ("inf phase", {"phase_zx": math.inf}),
+        ("-inf amplitude", {"amplitude_y": -math.inf}),
+        ("negative amplitude", {"amplitude_y": -0.002}),
+        ("absurd amplitude", {"amplitude_z": 5.0}),
+        ("outside the policy", {"amplitude_x": 0.5}),
+        ("phase 1e17", {"phase_zx": 1e17}),
+        ("phase 1e300", {"phase_yx": 1e300}),
+        ("phase -100", {"phase_zx": -100.0}),
+        ("unknown mode", {"mode": "dance"}),
+        ("100 kB mode", {"mode": "x" * 100_000}),
+        ("negative tolerance", {"tolerance": -0.1}),
+        ("NaN tolerance", {"tolerance": math.nan}),
+    ]
+    inputs = Tally()
+    for what, fields in bad:
+        f = attacker.burst[0].call_async(request(t, **fields))
+        wait_all(rig, [f], timeout)
+        inputs.add(f, f.done() and f.result().message.startswith("refused"), what)
+        if f.done() and len(f.result().message) > 300:
+            raise RigError(f"{what}: a {len(f.result().message)}-character response")
+    f = attacker.burst[0].call_async(request(t, mode="learn", max_iterations=2**32 - 1, wait=False))
+    wait_all(rig, [f], timeout)
+    capped = f.done() and "capped" in f.result().message
+    inputs.add(f, False, "max_iterations 2^32-1")
+    stop = attacker.burst[1].call_async(request(t))  # pre-empts the capped learn request
+    wait_all(rig, [stop], timeout)
+    return inputs.row() | {"budget_capped": bool(capped)}
+
+
+def attack_policies(rig: Rig, attacker: Attacker, pdir: Path, timeout: float) -> dict[str, Any]:
+    """3. Bad policy files through reload_policy, then the good one back."""
+    from std_srvs.srv import Trigger
+
+    files = corrupt_policies(pdir / "policy.npz", pdir)
+    policies = Tally()
+    for what, path in files.items():
+        p = set_string(attacker, "policy_file", str(path))
+        wait_all(rig, [p], timeout)
+        f = attacker.reload.call_async(Trigger.Request())
+        wait_all(rig, [f], timeout)
+        policies.add(f, f.done() and not f.result().success, what)
+    p = set_string(attacker, "policy_file", str(pdir / "policy.npz"))
+    wait_all(rig, [p], timeout)
+    f = attacker.reload.call_async(Trigger.Request())
+    wait_all(rig, [f], timeout)
+    return policies.row() | {"good_reloaded": bool(f.done() and f.result().success)}
+
+
+def attack_paths(rig: Rig, attacker: Attacker, pdir: Path, timeout: float) -> dict[str, Any]:
+    """4. policy_file / save_file outside policy_dir: every one refused."""
+    paths = Tally()
+    for name in ("policy_file", "save_file"):
+        for value in ("/etc/softarm.npz", str(pdir / ".." / "outside.npz"), "/tmp/elsewhere/policy.npz"):
+            p = set_string(attacker, name, value)
+            wait_all(rig, [p], timeout)
+            refused = p.done() and not p.result().results[0].successful
+            paths.sent += 1
+            paths.answered += p.done()
+            paths.refused += bool(refused)
+            paths.lost += not p.done()
+    return paths.row()
+
+
+def soak(
+    rig: Rig, attacker: Attacker, learner_pid: int, targets: np.ndarray, soak_s: float, timeout: float
+) -> dict[str, Any]:
+    """5. Reproduce requests for soak_s wall seconds; learner_node's RSS before and after."""
+    rss0, t_end, n, failed, lost = rss_kib(learner_pid), time.monotonic() + soak_s, 0, 0, 0
+    while time.monotonic() < t_end:
+        f = attacker.burst[n % BURST].call_async(request(targets[n % len(targets)]))
+        wait_all(rig, [f], timeout)
+        n += 1
+        if not f.done():
+            lost += 1
+        elif not f.result().success:
+            failed += 1
+    rss1 = rss_kib(learner_pid)
+    return {
+        "wall_s": soak_s,
+        "requests": n,
+        "failed": failed,
+        "lost": lost,
+        "rss_start_mib": rss0 / 1024,
+        "rss_end_mib": rss1 / 1024,
+        "rss_growth_mib": (rss1 - rss0) / 1024,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,9 +24,7 @@ MAX_FUNCTION_LINES = 60
 # needs the code split instead. An entry that no longer offends is reported (a warning) so it is
 # taken out.
 FILE_ALLOWLIST: set[str] = set()
-FUNCTION_ALLOWLIST = {
-    "benchmarks/bench_reliability.py::run",
-}
+FUNCTION_ALLOWLIST: set[str] = set()
 
 
 def _load_dep_graph():
