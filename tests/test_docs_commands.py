@@ -192,6 +192,7 @@ def capture(target: str) -> dict[str, list[str]]:
             module, function = target.split(":")
             getattr(__import__(module, fromlist=[function]), function)()
         else:
+            sys.path.insert(0, str(Path(target).resolve().parent))  # as `python script.py` does: its siblings import
             runpy.run_path(target, run_name="__main__")
     except _Captured as c:
         return parser_options(c.parser)
