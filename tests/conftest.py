@@ -134,24 +134,9 @@ def rclpy_node() -> Iterator[Node]:
 def trained(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, _ros_env_session: dict[str, str]) -> Path:
     """A policy from the batch experiment (the console script), with its workspace. Tests only read
     it (a test that changes a policy writes a copy)."""
-    from graph_support import executable
+    from graph_support import run_experiment
 
-    out = tmp_path_factory.mktemp("experiment")
-    cmd = [
-        str(executable(install_dir, "softarm_experiment", "softarm-experiment")),
-        "--quick",
-        "--epochs",
-        "2",
-        "--out",
-        str(out),
-        "--no-plots",
-        "--no-progress",
-        "--seed",
-        "3",
-    ]
-    run = subprocess.run(cmd, check=False, env=_ros_env_session, capture_output=True, text=True, timeout=240)
-    assert run.returncode == 0, run.stdout + run.stderr
-    return out
+    return run_experiment(install_dir, _ros_env_session, tmp_path_factory.mktemp("experiment"), "--epochs", "2")
 
 
 @pytest.fixture(scope="session")

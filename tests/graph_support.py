@@ -422,3 +422,21 @@ def motor_limits_fit_the_cpg(motor: dict[str, object], max_amplitude: float, fre
     if float(motor.get("max_speed", 0.25)) < speed:
         problems.append(f"max_speed {motor.get('max_speed')} below the CPG's {speed:.3f} m/s")
     return problems
+
+
+def run_experiment(install: Path, env: dict[str, str], out: Path, *args: str) -> Path:
+    """softarm-experiment --quick (seed 3, no plots) into ``out``, as the installed console script."""
+    cmd = [
+        str(executable(install, "softarm_experiment", "softarm-experiment")),
+        "--quick",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--no-progress",
+        "--seed",
+        "3",
+        *args,
+    ]
+    run = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return out

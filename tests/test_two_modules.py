@@ -40,6 +40,7 @@ from graph_support import (
     executable,
     predicted_errors,
     reproduce_targets,
+    run_experiment,
     start_backend,
     start_upper_graph,
 )
@@ -70,23 +71,6 @@ STATIC_X = (0.03, 0.004, 0.015, 0.008, 0.025, 0.002)
 
 
 # ================================================================== policies and targets
-
-
-def run_experiment(install: Path, env: dict[str, str], out: Path, *args: str) -> Path:
-    cmd = [
-        str(executable(install, "softarm_experiment", "softarm-experiment")),
-        "--quick",
-        "--out",
-        str(out),
-        "--no-plots",
-        "--no-progress",
-        "--seed",
-        "3",
-        *args,
-    ]
-    run = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=240)
-    assert run.returncode == 0, run.stdout + run.stderr
-    return out
 
 
 @pytest.fixture(scope="module")
