@@ -34,6 +34,7 @@ from softarm_sim.steady import steady_features
 
 pytest.importorskip("rclpy")
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterEvent
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -247,6 +248,7 @@ def test_cpg_node_commands_params_and_bad_input(rclpy_node: Node, launch: Callab
     collect(node, commands, 50, 10.0, "cpg/command after bad params")
     assert get_params(node, client, "amplitude_1", "amplitude_2") == pytest.approx([0.004, 0.016])
     assert np.all(np.isfinite(np.array(commands.messages[-1].position)))
+    check_phase_rule(node, params_pub, client)
 
     # A reset network restarts from zero amplitude: all three tendons near 0 at once, which the
     # running oscillators (phases 110° and 250° apart) never show.
@@ -254,6 +256,32 @@ def test_cpg_node_commands_params_and_bad_input(rclpy_node: Node, launch: Callab
     spin_until(
         node, lambda: any(max(m.position) < 1e-3 for m in commands.messages), 5.0, "a command from the reset CPG"
     )
+
+
+def check_phase_rule(node: Node, params_pub: Any, client: AsyncParameterClient) -> None:
+    """cpg/params phases follow SetTarget's rule: beyond a turn (1e300 rad, 7 rad) refused and
+    nothing changes; 6 rad applied (wrapped to degrees). Holds amplitudes 4, 16, 8 mm, phases 110°, 250°."""
+    events = Inbox(node, ParameterEvent, "/parameter_events", 100)
+    # This node's own parameter-events writer and cpg_node's.
+    spin_until(node, lambda: events._sub.get_publisher_count() >= 2, 10.0, "cpg_node on /parameter_events")
+    amplitudes = [0.004, 0.016, 0.008]
+    for phase in (1e300, 7.0, 6.0):  # one reliable writer: delivered in this order
+        params_pub.publish(labelled_array([*amplitudes, phase, math.radians(250.0)], ACTION_LABEL))
+    applied = math.degrees(6.0)
+    spin_until(
+        node, lambda: get_params(node, client, "phase_21_deg")[0] == pytest.approx(applied), 10.0, "6 rad applied"
+    )
+    # The refused two were handled first and set nothing: every phase_21_deg cpg_node announced is 6 rad's.
+    announced = [
+        p.value.double_value
+        for e in events.messages
+        if e.node == f"{NS}/cpg_node"
+        for p in e.changed_parameters
+        if p.name == "phase_21_deg"
+    ]
+    assert announced == pytest.approx([applied]), announced
+    assert get_params(node, client, "phase_31_deg") == pytest.approx([250.0])
+    events.close()
 
 
 # ==================================================================== the graph, real time

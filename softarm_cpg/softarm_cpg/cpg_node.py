@@ -22,6 +22,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from softarm_core.layout import ArmLayout
+from softarm_core.phases import MAX_PHASE_DEG, phase_refusal
 from softarm_ros.contract import CPG_COMMAND, CPG_PARAMS, CPG_RESET, TOPIC_QOS, amplitude_params, phase_params
 from softarm_ros.node import run_node
 from softarm_ros.params import (
@@ -54,7 +55,7 @@ def layout_params(layout: ArmLayout) -> list[Param]:
                 n,
                 float(round(nominal[k], 9)),
                 f"phase of tendon {n.split('_')[1][:-1]} relative to tendon 1, degrees",
-                (-360.0, 360.0),
+                (-MAX_PHASE_DEG, MAX_PHASE_DEG),
             )
             for k, n in enumerate(phase_params(layout))
         ),
@@ -149,9 +150,14 @@ class CPGNode(Node):
         except ValueError as e:
             self.get_logger().warning(f"ignoring cpg/params {data.tolist()}: {e}")
             return
+        n = self._layout.n_tendons
+        # The same phase rule as a target request's: beyond a turn is a mistake, not an angle.
+        reason = phase_refusal((f"ψ{j + 2}", float(x)) for j, x in enumerate(a[n:]))
+        if reason:
+            self.get_logger().warning(f"ignoring cpg/params {data.tolist()}: {reason}")
+            return
         # Through the parameters, so they show the action in force and the same checks apply.
         # Phases are wrapped to [0, 360) degrees: the oscillators only see them modulo a turn.
-        n = self._layout.n_tendons
         values = [*a[:n], *np.degrees(np.mod(a[n:], 2.0 * math.pi))]
         result = self.set_parameters_atomically(
             [Parameter(name, Parameter.Type.DOUBLE, float(x)) for name, x in zip(self._action_params, values)]

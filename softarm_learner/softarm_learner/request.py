@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from softarm_core.features import wrap_angle
+from softarm_core.phases import phase_refusal
 
 from .learner import Learner
 
@@ -33,9 +34,6 @@ class Mode(StrEnum):
 MODES = tuple(m.value for m in Mode)
 
 MAX_MODE_LENGTH = 32  # longer is garbage: refused, and echoed only this far
-# Phases are angles: one turn either way is a notation (wrapped to (−π, π]); beyond that it is a
-# unit mistake (degrees for radians) or garbage, and 1e300 rad has no meaningful remainder.
-MAX_PHASE_RAD = 2.0 * math.pi
 MAX_ITERATIONS_CAP = 1_000_000  # learner_node's default_max_iterations range
 # A tip amplitude beyond this is a unit mistake (mm for m) or garbage, not a target: the
 # simulated module is 0.25 m long, and no soft arm of this kind moves its tip by a metre.
@@ -116,9 +114,10 @@ def validate_request(req: RequestFields, policy: Learner | None, defaults: Reque
         raise Refusal(
             f"amplitudes are absurd for this arm (> {ABSURD_AMPLITUDE_M:g} m; units are metres): {', '.join(absurd)}"
         )
-    absurd = [f"{n}={v:g}" for n, v in zip(FIELD_NAMES[3:], values[3:], strict=True) if abs(v) > MAX_PHASE_RAD]
-    if absurd:
-        raise Refusal(f"{', '.join(absurd)}: phases must satisfy |φ| <= 2π (radians, not degrees)")
+    # One turn either way is a notation, wrapped to (−π, π] below; beyond is refused.
+    reason = phase_refusal(zip(FIELD_NAMES[3:], values[3:], strict=True))
+    if reason:
+        raise Refusal(reason)
     tolerance = float(req.tolerance)
     if not math.isfinite(tolerance) or tolerance < 0.0:
         raise Refusal(f"tolerance must be a finite error >= 0 (0 = node default), got {req.tolerance}")
