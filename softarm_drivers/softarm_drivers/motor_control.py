@@ -34,6 +34,9 @@ from softarm_drivers.motor_backend import MotorBackend, MotorError
 WATCHDOG_CHECKS_PER_S = 4  # how often a trip of the bus watchdog is looked for
 MIN_WATCHDOG_PERIODS = 3  # a window shorter than a few bus cycles would trip on ordinary executor jitter
 SHUTDOWN_TORQUE_ATTEMPTS = 3
+# Longest wait between two probes of a bus that does not answer while its port opens: a link
+# whose servos answer again comes back within this, whatever reconnect_max_delay is.
+BUS_PROBE_MAX_DELAY_S = 2.0
 
 
 class Level(IntEnum):
@@ -100,6 +103,7 @@ class MotorController:
         backend: MotorBackend,
         log: Log,
         publish: Callable[[np.ndarray, np.ndarray | None], None],
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.settings = settings
         self.tendon_map = tendon_map  # live: motor_node replaces it when the limits change
@@ -108,6 +112,7 @@ class MotorController:
         self._backend = backend
         self._log = log
         self._publish = publish
+        self._clock = clock
         self._port = settings.port
         self._dt = settings.period_s
         self._watchdog_units = settings.watchdog_units
@@ -146,7 +151,7 @@ class MotorController:
         """An accepted command (metres, in motor order), followed from the next cycle on."""
         self._received += 1
         self._command = x
-        self._command_time = time.monotonic()
+        self._command_time = self._clock()
 
     def reject(self) -> None:
         """A command that could not be parsed (counted for the diagnostics)."""
@@ -207,7 +212,7 @@ class MotorController:
     # ------------------------------------------------------------------ bus
 
     def _connect(self) -> None:
-        now = time.monotonic()
+        now = self._clock()
         if now < self._next_connect:
             return
         try:
@@ -220,9 +225,9 @@ class MotorController:
             self._backend.close()
             self._connected = False
             self._last_error = str(e)
-            self._log.warning(f"cannot connect ({e}); retrying in {self._delay:.1f} s")
-            self._next_connect = now + self._delay
-            self._delay = min(2 * self._delay, self.settings.reconnect_max_delay_s)
+            wait = self._back_off(e)
+            self._log.warning(f"cannot connect ({e}); retrying in {wait:.1f} s")
+            self._next_connect = now + wait
             return
         self._delay = self.settings.reconnect_min_delay_s
         self._errors_in_row = 0
@@ -240,9 +245,21 @@ class MotorController:
                 self._log.error(f"could not enable torque: {e}")
                 self._bus_error(e)
 
+    def _back_off(self, e: MotorError) -> float:
+        """The wait before the next connect after a failed one, doubling from reconnect_min_delay.
+        A port that cannot be opened (device gone) backs off up to reconnect_max_delay; a port
+        that opens but whose bus does not answer is probed at least every BUS_PROBE_MAX_DELAY_S,
+        so the link returns soon after a burst of bus errors ends."""
+        cap = self.settings.reconnect_max_delay_s
+        if not e.port_lost:
+            cap = min(cap, max(BUS_PROBE_MAX_DELAY_S, self.settings.reconnect_min_delay_s))
+        wait = min(self._delay, cap)
+        self._delay = min(2 * wait, cap)
+        return wait
+
     def _bus_error(self, e: MotorError) -> None:
         self._comm_errors += 1
-        self._last_error_time = time.monotonic()
+        self._last_error_time = self._clock()
         self._errors_in_row += 1
         self._last_error = str(e)
         self._log.warning(f"bus error: {e}", throttle_duration_sec=1.0)
@@ -251,7 +268,7 @@ class MotorController:
             self._backend.close()
             self._connected = False
             self._torque = False
-            self._next_connect = time.monotonic() + self._delay
+            self._next_connect = self._clock() + self._delay
 
     def control(self) -> None:
         """One control cycle: (re)connect, or read, publish, check the watchdog, write the goals."""
@@ -260,7 +277,7 @@ class MotorController:
             return
         try:
             ticks = self._backend.read_positions()
-            now = time.monotonic()
+            now = self._clock()
             present = self.tendon_map.to_metres(ticks)
             self._publish(present, self._velocity(present, now))
             self._present, self._present_time = present, now

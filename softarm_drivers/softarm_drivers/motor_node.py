@@ -91,8 +91,21 @@ PARAMS = [
     ),
     Param("retries", 1, "extra attempts of a transaction after a timeout or corrupt reply", (0, 10), read_only=True),
     Param("max_consecutive_errors", 3, "failed cycles in a row before the port is reopened", (1, 1000), read_only=True),
-    Param("reconnect_min_delay", 0.5, "first reconnect back-off, s", (0.01, 60.0), read_only=True),
-    Param("reconnect_max_delay", 5.0, "longest reconnect back-off, s", (0.01, 600.0), read_only=True),
+    Param(
+        "reconnect_min_delay",
+        0.5,
+        "first reconnect back-off, s; doubles per failed connect, back to this once connected",
+        (0.01, 60.0),
+        read_only=True,
+    ),
+    Param(
+        "reconnect_max_delay",
+        5.0,
+        "longest reconnect back-off while the port cannot be opened, s; a port that opens but whose "
+        "servos do not answer is retried at least every 2 s (or reconnect_min_delay if longer)",
+        (0.01, 600.0),
+        read_only=True,
+    ),
     # 500 ms like command_timeout: a host starved of CPU can miss a 100 ms deadline and stop the arm
     # mid-trial; half a second still stops a killed driver's motors (docs/results.md has the runs).
     Param(

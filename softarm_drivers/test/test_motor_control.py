@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,12 +27,17 @@ class FakeBus(MotorBackend):
         self.ticks = np.zeros(3, dtype=np.int64)
         self.torque = False
         self.fail_open = False
+        self.bus_down = False  # the port opens but every transaction fails (servos do not answer)
+        self.opens = 0
         self.goals: list[np.ndarray] = []
         self.closed = 0
 
     def open(self) -> None:
         if self.fail_open:
             raise MotorError("no such port", port_lost=True)
+        self.opens += 1
+        if self.bus_down:
+            raise MotorError("ping: ID 1 access error")
 
     def close(self) -> None:
         self.closed += 1
@@ -40,6 +46,8 @@ class FakeBus(MotorBackend):
         self.torque = enabled
 
     def read_positions(self) -> np.ndarray:
+        if self.bus_down:
+            raise MotorError("sync read: access error")
         return self.ticks.copy()
 
     def write_goals(self, ticks: Sequence[int] | np.ndarray) -> None:
@@ -84,10 +92,35 @@ def settings(**changes: Any) -> MotorSettings:
     return MotorSettings(**values)
 
 
-def controller(**changes: Any) -> tuple[MotorController, FakeBus, list, Log]:
+class Clock:
+    """Simulated time: the controller sees only what the test advances."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def controller(clock: Clock | None = None, **changes: Any) -> tuple[MotorController, FakeBus, list, Log]:
     bus, published, log = FakeBus(), [], Log()
-    c = MotorController(settings(**changes), MAP, bus, log, lambda x, v: published.append((x, v)))
+    c = MotorController(
+        settings(**changes), MAP, bus, log, lambda x, v: published.append((x, v)), clock or time.monotonic
+    )
     return c, bus, published, log
+
+
+def run_for(c: MotorController, clock: Clock, seconds: float, until: Any = None) -> float:
+    """Control cycles at 50 Hz of simulated time; the simulated time taken until ``until()``
+    held (or ``seconds``, if it never did)."""
+    start, cycles = clock.now, round(seconds * 50)
+    for i in range(cycles):
+        clock.now = start + i / 50
+        c.control()
+        if until is not None and until():
+            return clock.now - start
+    clock.now = start + cycles / 50
+    return seconds
 
 
 def test_settings_refuse_what_does_not_fit_together() -> None:
@@ -140,3 +173,45 @@ def test_offline_torque_requests_wait_for_the_connection_and_shutdown_turns_torq
     c.set_torque(True)
     c.shutdown()
     assert not bus.torque and bus.closed >= 1 and not c.status()[2]["connected"]
+
+
+def test_the_link_returns_within_2_s_after_each_of_five_bursts_of_bus_errors() -> None:
+    clock = Clock()
+    c, bus, published, _ = controller(clock)
+    run_for(c, clock, 1.0)
+    assert c.status()[2]["connected"]
+    for burst in range(5):
+        bus.bus_down = True  # long enough for an unbounded back-off to reach reconnect_max_delay
+        run_for(c, clock, 20.0)
+        assert not c.status()[2]["connected"]
+        bus.bus_down = False  # the bus answers again
+        before = len(published)
+        back = run_for(c, clock, 10.0, until=lambda n=before: c.status()[2]["connected"] and len(published) > n)
+        assert back <= 2.0 + 1 / 50, f"burst {burst + 1}: link back after {back:.2f} s"
+        run_for(c, clock, 1.0)
+        assert c.status()[:2] == (Level.OK, "holding (no recent command)") and bus.torque
+    assert c.status()[2]["reconnects"] == 5
+
+
+def test_the_bus_is_probed_at_least_every_2_s_and_a_missing_port_backs_off_to_the_maximum() -> None:
+    clock = Clock()
+    c, bus, _, _ = controller(clock)
+    run_for(c, clock, 1.0)
+    bus.bus_down = True
+    opens = bus.opens
+    run_for(c, clock, 30.0)
+    # 0.5, 1, 2 s, then every 2 s: within 30 s at least 14 probes of the bus
+    assert bus.opens - opens >= 14
+    bus.bus_down, bus.fail_open = False, True  # now the device itself is gone
+    log_start = len(c._log.lines)  # type: ignore[attr-defined]
+    run_for(c, clock, 60.0)
+    waits = [
+        float(m.rsplit("retrying in ", 1)[1].split(" ")[0])
+        for k, m in c._log.lines[log_start:]  # type: ignore[attr-defined]
+        if "retrying in" in m
+    ]
+    assert waits[:3] == [2.0, 4.0, 5.0] and set(waits[2:]) == {5.0}  # grows to reconnect_max_delay
+    bus.fail_open = False
+    run_for(c, clock, 6.0, until=lambda: c.status()[2]["connected"])
+    assert c.status()[2]["connected"]
+    assert c._delay == 0.5  # the back-off starts over once connected
