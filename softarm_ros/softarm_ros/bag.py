@@ -19,6 +19,28 @@ from .stamps import nanoseconds_to_seconds
 WRITER_VERSION: Final = 9  # the rosbag2 metadata version Jazzy writes
 
 
+class BagError(ValueError):
+    """A bag that cannot be read: the message names the file and what rosbags said."""
+
+
+def _unreadable(path: str | Path, exc: Exception) -> BagError:
+    # rosbags' messages may span lines; a caller prints one line per error.
+    return BagError(f"{path}: unreadable bag ({type(exc).__name__}: {' '.join(str(exc).split())})")
+
+
+def _decode_errors() -> tuple[type[Exception], ...]:
+    """What a corrupt bag raises from rosbags: its own errors, and the struct, zlib, EOF, key, index,
+    value (text decoding included) and OS errors its readers and CDR decoder let through from
+    damaged bytes."""
+    import struct
+    import zlib
+
+    from rosbags.rosbag2 import ReaderError
+    from rosbags.serde import SerdeError
+
+    return (ReaderError, SerdeError, struct.error, zlib.error, EOFError, KeyError, IndexError, ValueError, OSError)
+
+
 def typestore() -> Any:
     """The rosbags type store of the Jazzy message definitions."""
     from rosbags.typesys import Stores, get_typestore
@@ -71,7 +93,14 @@ class BagInfo:
 
 
 def bag_info(path: str | Path) -> BagInfo:
-    """The metadata of the rosbag2 directory ``path`` (rosbags' errors for what is not one)."""
+    """The metadata of the rosbag2 directory ``path``; BagError for what is not one."""
+    try:
+        return _bag_info(path)
+    except _decode_errors() as exc:
+        raise _unreadable(path, exc) from exc
+
+
+def _bag_info(path: str | Path) -> BagInfo:
     from rosbags.rosbag2 import Reader
 
     with Reader(path) as reader:
@@ -90,7 +119,15 @@ def bag_info(path: str | Path) -> BagInfo:
 
 def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
     """{topic: [(bag timestamp ns, deserialised message), ...]} of the given topics (None: all),
-    each in bag order; a wanted topic the bag has no connection for is left out."""
+    each in bag order; a wanted topic the bag has no connection for is left out. BagError for a
+    bag that cannot be read or decoded."""
+    try:
+        return _read_bag(path, topics)
+    except _decode_errors() as exc:
+        raise _unreadable(path, exc) from exc
+
+
+def _read_bag(path: str | Path, topics: Iterable[str] | None) -> dict[str, list[tuple[int, Any]]]:
     from rosbags.rosbag2 import Reader
 
     store = typestore()

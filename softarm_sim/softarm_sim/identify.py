@@ -12,6 +12,7 @@ tracker's noise.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -38,6 +39,15 @@ INITIAL_LAG_S = 0.02
 # straight arm, and 20 poses (0.25 s at 80 Hz) lie well inside the fade-in.
 REST_POSES = 20
 INTERIOR = 1e-9  # the start is moved this far inside the bounds (the trust-region method needs it)
+# The fit's bounds: a fit that converges takes a few dozen evaluations per parameter and seconds of
+# wall time on a 60 s excitation; one still running past these is not converging, and the user
+# gets a refusal rather than a process that never ends.
+MAX_NFEV_PER_PARAMETER = 200
+FIT_BUDGET_S = 120.0
+
+
+class _OutOfTime(Exception):
+    """Raised from the residual when the fit has run FIT_BUDGET_S (least_squares has no time bound)."""
 
 
 @dataclass
@@ -183,8 +193,11 @@ def _least_squares(model: PoseModel, rec: Recording, init: Parameters, noise: _N
     n_mod = rec.n_tendons // 3
     lo, hi = bounds(n_mod, noise.orient)
     x0 = np.clip(pack(init, noise.orient), lo + INTERIOR, hi - INTERIOR)
+    deadline = time.monotonic() + FIT_BUDGET_S
 
     def residual(v: np.ndarray) -> np.ndarray:
+        if time.monotonic() > deadline:
+            raise _OutOfTime
         p = unpack(v, n_mod)
         if noise.orientation_rad is None:
             return ((model.predict(p) - rec.pose_p) / noise.position_m).ravel()
@@ -193,17 +206,20 @@ def _least_squares(model: PoseModel, rec: Recording, init: Parameters, noise: _N
         ang = rotation_error(q, rec.pose_q) / noise.orientation_rad
         return np.concatenate([((pos - rec.pose_p) / noise.position_m).ravel(), ang.ravel()])
 
-    fit = least_squares(
-        residual,
-        x0,
-        bounds=(lo, hi),
-        x_scale=scales(n_mod, noise.orient),
-        method="trf",
-        xtol=1e-10,
-        ftol=1e-10,
-        gtol=1e-10,
-        max_nfev=200 * len(x0),
-    )
+    try:
+        fit = least_squares(
+            residual,
+            x0,
+            bounds=(lo, hi),
+            x_scale=scales(n_mod, noise.orient),
+            method="trf",
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+            max_nfev=int(MAX_NFEV_PER_PARAMETER * len(x0)),
+        )
+    except _OutOfTime:
+        raise IdentifyError(f"{rec.source}: the fit did not converge within {FIT_BUDGET_S:g} s") from None
     return fit, lo, hi
 
 

@@ -14,8 +14,13 @@ from softarm_core.layout import ArmLayout
 
 from .identify import identify
 from .identify_excitation import MAX_EXCITATION_S, ExcitationDesign, excitation
-from .identify_recording import IdentifyError, Recording, read_recording
-from .identify_report import table, write_overlay
+from .identify_recording import BadInput, IdentifyError, Recording, read_recording
+from .identify_report import check_output_path, table, write_overlay
+
+# Exit codes: bad input refused before any run or fit (as argparse's usage errors), and a run or
+# fit that failed.
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,8 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Read the commanded tendons (cpg/command, header stamps) and the tracker poses "
         "(tracker/pose) of a bag recorded while the excitation ran (cpg_node stopped), fit, print "
-        "the table and write --out atomically. Bad input or a failed fit: a message, exit 1, "
-        "nothing written.",
+        "the table and write --out atomically. Bad input (an unreadable bag, impossible values, "
+        "an --out that is a directory or in a missing one): one line, exit 2; a failed fit: a "
+        "message, exit 1; nothing written either way.",
     )
     b.add_argument("bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap or .db3)")
     b.add_argument("--namespace", default="/softarm", help="namespace of the graph's topics in the bag")
@@ -147,6 +153,7 @@ def _fit_and_write(rec: Recording, args: argparse.Namespace) -> int:
 
 
 def _run_bag(args: argparse.Namespace) -> int:
+    check_output_path(args.out)
     return _fit_and_write(read_recording(args.bag, args.namespace), args)
 
 
@@ -155,8 +162,7 @@ def _run_live(args: argparse.Namespace, ros_args: list[str]) -> int:
 
     config = LiveConfig(args.modules, _design(args), args.wait)
     _biases(args, args.modules, f"--modules {args.modules}")  # refuse before the run, not after it
-    if not args.out.parent.is_dir():
-        raise IdentifyError(f"--out {args.out}: no directory {args.out.parent}")
+    check_output_path(args.out)
     if args.use_sim_time:
         ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
     try:
@@ -170,6 +176,7 @@ def _run_live(args: argparse.Namespace, ros_args: list[str]) -> int:
 def _run_excitation(args: argparse.Namespace) -> int:
     if args.modules < 1:
         raise IdentifyError(f"--modules must be >= 1, got {args.modules}")
+    check_output_path(args.out)
     names = ArmLayout.uniform(args.modules).joint_names
     t, x, _ = excitation(len(names), _design(args))
     header = ",".join(["t", *names])
@@ -197,9 +204,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "live":
             return _run_live(args, ros_args)
         return _run_bag(args) if args.command == "bag" else _run_excitation(args)
+    except BadInput as exc:
+        print(f"softarm-identify: error: {_one_line(exc)} (nothing written)", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (IdentifyError, ValueError) as exc:
-        print(f"softarm-identify: error: {exc} (nothing written)", file=sys.stderr)
-        return 1
+        print(f"softarm-identify: error: {_one_line(exc)} (nothing written)", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

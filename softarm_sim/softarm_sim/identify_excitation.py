@@ -19,6 +19,7 @@ import numpy as np
 
 MAX_EXCITATION_S = 60.0
 MIN_EXCITATION_S = 5.0
+MAX_TENDON_M = 0.06  # sim_node's max_tendon: no rig shortens a tendon further
 
 
 @dataclass(frozen=True)
@@ -41,9 +42,10 @@ class ExcitationDesign:
             raise ValueError(f"command rate must lie in [10, 1000] Hz, got {self.rate_hz!r}")
         if not (0.0 < self.f_min_hz < self.f_max_hz <= self.rate_hz / 10.0):
             raise ValueError(f"need 0 < f_min < f_max <= rate/10, got {self.f_min_hz!r}, {self.f_max_hz!r}")
-        if not (0.0 <= self.low_m < self.high_m <= 0.06):
+        if not (0.0 <= self.low_m < self.high_m <= MAX_TENDON_M):
             raise ValueError(
-                f"need 0 <= low < high <= 0.06 m (sim_node's max_tendon), got {self.low_m!r}, {self.high_m!r}"
+                f"need 0 <= low < high <= {MAX_TENDON_M:g} m (sim_node's max_tendon), "
+                f"got {self.low_m!r}, {self.high_m!r}"
             )
         if not (0.0 <= self.fade_s < self.duration_s / 2):
             raise ValueError(f"fade_s must lie in [0, duration/2), got {self.fade_s!r}")

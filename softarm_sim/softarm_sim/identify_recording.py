@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 
 from softarm_core.layout import ArmLayout
-from softarm_ros.bag import bag_info, read_bag
+from softarm_ros.bag import BagError, bag_info, read_bag
 from softarm_ros.contract import CPG_COMMAND, TRACKER_POSE
 from softarm_ros.stamps import stamp_to_seconds
 
-from .identify_excitation import MIN_EXCITATION_S
+from .identify_excitation import MAX_TENDON_M, MIN_EXCITATION_S
 
 COMMAND_TYPE = "sensor_msgs/msg/JointState"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
@@ -31,10 +31,19 @@ MIN_POSES = 50  # fewer poses during the commands: the tracker and the commands 
 # commands command_delay_s + latency behind).
 POSE_TAIL_S = 1.0
 UNIT_QUATERNION_TOL = 1e-3  # |q| further from 1: a tracker without orientation (zeros) or garbage
+# A tracked tip further than this from the tracker's origin is no arm of this size (tens of cm)
+# in any room a tracker covers: corrupt or mis-scaled poses, which would stall the fit.
+MAX_POSE_M = 10.0
+# Commands may leave [0, MAX_TENDON_M] by this much: a rig's rounding, not a corrupt value.
+TENDON_RANGE_TOL_M = 1e-6
 
 
 class IdentifyError(ValueError):
     """Bad input or a failed fit: the message says why; nothing is written."""
+
+
+class BadInput(IdentifyError):
+    """Input refused before any fit (an unreadable bag, impossible values, an unusable --out)."""
 
 
 @dataclass
@@ -73,15 +82,18 @@ def read_recording(path: str | Path, namespace: str = "/softarm") -> Recording:
         raise IdentifyError(f"no bag at {path}")
     try:
         types = bag_info(path).types()
-    except Exception as exc:  # rosbags raises its own error types for a missing metadata.yaml etc.
-        raise IdentifyError(f"{path} is not a rosbag2 directory: {exc}") from exc
+    except BagError as exc:
+        raise BadInput(f"{path} is not a readable rosbag2 directory: {exc}") from exc
     topics = ", ".join(sorted(types))
     for topic, kind in ((pose_topic, POSE_TYPE), (command_topic, COMMAND_TYPE)):
         if topic not in types:
             raise IdentifyError(f"{path} has no {topic} messages (topics: {topics or 'none'})")
         if types[topic] != {kind}:
             raise IdentifyError(f"{path}: {topic} is {', '.join(sorted(types[topic]))}, not {kind}")
-    data = read_bag(path, [command_topic, pose_topic])
+    try:
+        data = read_bag(path, [command_topic, pose_topic])
+    except BagError as exc:
+        raise BadInput(str(exc)) from exc
     poses = [_pose_sample(msg) for _, msg in data[pose_topic]]
     commands = [
         (
@@ -140,6 +152,24 @@ def _natural(name: str) -> tuple[str, int]:
     return (head, int(tail)) if tail.isdigit() else (name, 0)
 
 
+def check_values(rec: Recording) -> None:
+    """BadInput for values no rig produces: non-finite commands or stamps, commands outside the
+    tendon range, poses beyond MAX_POSE_M. Non-finite poses pass (a tracker's dropouts, dropped)."""
+    bad = int(np.sum(~np.all(np.isfinite(rec.command_x), axis=1) | ~np.isfinite(rec.command_t)))
+    if bad:
+        raise BadInput(f"{rec.source}: {bad} of {len(rec.command_t)} cpg/command messages are not finite")
+    lo, hi = -TENDON_RANGE_TOL_M, MAX_TENDON_M + TENDON_RANGE_TOL_M
+    if rec.command_x.size and not (lo <= rec.command_x.min() and rec.command_x.max() <= hi):
+        raise BadInput(
+            f"{rec.source}: cpg/command positions span [{rec.command_x.min():.6g}, {rec.command_x.max():.6g}] m, "
+            f"outside the tendon range [0, {MAX_TENDON_M:g}] m"
+        )
+    with np.errstate(invalid="ignore", over="ignore"):
+        far = np.abs(rec.pose_p) > MAX_POSE_M
+    if far.any():
+        raise BadInput(f"{rec.source}: {int(far.any(axis=1).sum())} tracker poses lie beyond {MAX_POSE_M:g} m")
+
+
 def check_recording(rec: Recording) -> Recording:
     """Refuse what cannot identify anything; returns the recording trimmed to the excitation."""
     if rec.n_tendons == 0 or rec.n_tendons % 3:
@@ -148,6 +178,7 @@ def check_recording(rec: Recording) -> Recording:
         raise IdentifyError(f"{rec.source}: no tracker/pose messages")
     if len(rec.command_t) < MIN_COMMANDS:
         raise IdentifyError(f"{rec.source}: {len(rec.command_t)} cpg/command messages: not an excitation")
+    check_values(rec)
     finite = np.all(np.isfinite(rec.command_x), axis=1) & np.isfinite(rec.command_t)
     order = np.argsort(rec.command_t[finite], kind="stable")
     ct, cx = rec.command_t[finite][order], rec.command_x[finite][order]

@@ -12,6 +12,7 @@ from softarm_core.atomic import atomic_open
 from .calibration import SimModel
 from .identify import Identification
 from .identify_model import gauge
+from .identify_recording import BadInput
 
 
 def _num(v: float) -> str:
@@ -46,9 +47,20 @@ def overlay_text(result: Identification) -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_output_path(path: Path, option: str = "--out") -> None:
+    """BadInput for an output that cannot be written: a directory, or a file in a directory that
+    does not exist (a mistyped path must not create directories). Checked before any run or fit,
+    so a bad --out costs nothing."""
+    if path.is_dir():
+        raise BadInput(f"{option} {path}: is a directory, not a file")
+    if not path.parent.is_dir():
+        raise BadInput(f"{option} {path}: no directory {path.parent}")
+
+
 def write_overlay(result: Identification, path: str | Path) -> Path:
     """The overlay, atomically (a temporary renamed over ``path``)."""
     path = Path(path)
+    check_output_path(path)
     text = overlay_text(result)
     with atomic_open(path, "w") as fh:
         fh.write(text)

@@ -220,3 +220,52 @@ def test_bad_bags_write_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert identify_cli.main(["bag", str(tmp_path / "missing"), "--out", str(out)]) == 1
     assert "no bag at" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.glob(".identified.yaml.*"))
+
+
+def _flipped(bag: Path) -> Path:
+    """The bag with one byte flipped in the middle of its .mcap: the high byte of a joint name's
+    CDR length, so the damage is one rosbags cannot decode (a flipped float would just read back)."""
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    k = data.index(b"tendon_2", len(data) // 2)
+    data[k - 1] ^= 0xFF
+    mcap.write_bytes(bytes(data))
+    return bag
+
+
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str], match: str) -> None:
+    """Exit 2 with one line on stderr that names the problem."""
+    assert identify_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and match in err and "nothing written" in err, err
+
+
+def test_bad_input_exits_2_with_one_line_before_any_fit(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rec = simulate(TRUTH, 6.0)
+    bags = tmp_path / "bags"
+    bags.mkdir()
+    good = write_bag(bags / "good", rec)
+    work = tmp_path / "work"
+    work.mkdir()
+    out = work / "identified.yaml"
+    corrupt = _flipped(write_bag(bags / "corrupt", rec))
+    _refused(["bag", str(corrupt), "--out", str(out)], capsys, f"{corrupt}: unreadable bag (SerdeError")
+    nan = write_bag(bags / "nan", replace(rec, command_x=np.full_like(rec.command_x, np.nan)))
+    _refused(["bag", str(nan), "--out", str(out)], capsys, "cpg/command messages are not finite")
+    wide = write_bag(bags / "wide", replace(rec, command_x=rec.command_x + 1.0))
+    _refused(["bag", str(wide), "--out", str(out)], capsys, "outside the tendon range")
+    far = write_bag(bags / "far", replace(rec, pose_p=rec.pose_p * 1e300))
+    _refused(["bag", str(far), "--out", str(out)], capsys, "tracker poses lie beyond 10 m")
+    _refused(["bag", str(good), "--out", str(work)], capsys, "is a directory")
+    missing = work / "no" / "such" / "identified.yaml"
+    _refused(["bag", str(good), "--out", str(missing)], capsys, f"no directory {missing.parent}")
+    _refused(["excitation", "--out", str(missing)], capsys, f"no directory {missing.parent}")
+    assert not list(work.iterdir())
+
+
+def test_the_fit_has_a_time_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    import softarm_sim.identify as fit
+
+    monkeypatch.setattr(fit, "FIT_BUDGET_S", -1.0)  # the budget already spent
+    with pytest.raises(IdentifyError, match=r"did not converge within -1 s"):
+        identify(simulate(TRUTH, 6.0))
