@@ -82,8 +82,11 @@ def motion_problem(
     start, end = min(settled_ns, stamp_ns - period_ns), stamp_ns
     while True:  # each period back from the stamp; the oldest one may overlap the next
         chunk = [(t, x) for t, x in window if max(end - period_ns, start) <= t <= end]
-        if problem := _period_problem(chunk, want, stamp_ns - end, period_ns, tolerance, joint_names, topic):
-            return problem, False
+        # The period ending at the features' stamp must be covered; an earlier one with samples
+        # dropped (a stalled executor) is skipped: a dead CPG cannot move the arm again later.
+        if end == stamp_ns or _covered(chunk, period_ns):
+            if problem := _period_problem(chunk, want, stamp_ns - end, period_ns, tolerance, joint_names, topic):
+                return problem, False
         if end - period_ns <= start:
             break
         end = max(end - period_ns, start + period_ns)
@@ -99,6 +102,10 @@ def motion_problem(
     return "", False
 
 
+def _covered(chunk: Sequence[Sample], period_ns: int) -> bool:
+    return len(chunk) >= MIN_SAMPLES and chunk[-1][0] - chunk[0][0] >= MIN_COVERAGE * period_ns
+
+
 def _period_problem(
     chunk: Sequence[Sample],
     want: np.ndarray,
@@ -110,7 +117,7 @@ def _period_problem(
 ) -> str:
     span = chunk[-1][0] - chunk[0][0] if chunk else 0
     where = "before the features" if before_ns == 0 else f"{before_ns / 1e9:.2f} s before the features"
-    if len(chunk) < MIN_SAMPLES or span < MIN_COVERAGE * period_ns:
+    if not _covered(chunk, period_ns):
         return (
             f"{STILL}: no {topic} covering the CPG period {where} ({len(chunk)} samples over "
             f"{span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked (samples "
