@@ -238,7 +238,7 @@ class GraphPlant:
                     and s.settledness >= settings.threshold
                     and np.all(np.isfinite(s.features))
                 ):
-                    motion, again = self._motion_problem(action, s.stamp_ns, t_pub + settings.settle_ns, settings)
+                    motion, again = self._motion_problem(action, s.stamp_ns, settings)
                     if not motion:
                         return s.features.copy(), s.stamp_ns
                     pending = s if again else None
@@ -268,22 +268,19 @@ class GraphPlant:
                 time.sleep(POLL_S)
         return f"confirmed by {self.names.cpg_node}"
 
-    def _motion_problem(
-        self, action: np.ndarray, stamp_ns: int, settled_ns: int, settings: PlantSettings
-    ) -> tuple[str, bool]:
+    def _motion_problem(self, action: np.ndarray, stamp_ns: int, settings: PlantSettings) -> tuple[str, bool]:
         if not settings.motion_check:
             return "", False
         period_ns = int(1e9 / self._cpg_frequency_hz)
         # Only the judged window is copied out under the lock: a pass over the whole history held
         # it long enough for the joint_states callback to fall behind and drop samples.
         with self._joints_lock:
-            newest, window = measured_window(self._joints, stamp_ns, settled_ns, period_ns)
+            newest, window = measured_window(self._joints, stamp_ns, period_ns)
         return motion_problem(
             window,
             newest,
             np.asarray(action[: self.layout.n_tendons]),
             stamp_ns=stamp_ns,
-            settled_ns=settled_ns,
             period_ns=period_ns,
             tolerance=settings.motion_tolerance,
             joint_names=self.joint_names,

@@ -202,14 +202,13 @@ def swing(amplitudes: np.ndarray, start_ns: int, end_ns: int, step_ns: int = 10 
     ]
 
 
-def judge(history: list, amplitudes: np.ndarray, stamp_ns: int, settled_ns: int) -> tuple[str, bool]:
-    newest, window = measured_window(history, stamp_ns, settled_ns, 1_000_000_000)
+def judge(history: list, amplitudes: np.ndarray, stamp_ns: int) -> tuple[str, bool]:
+    newest, window = measured_window(history, stamp_ns, 1_000_000_000)
     return motion_problem(
         window,
         newest,
         amplitudes,
         stamp_ns=stamp_ns,
-        settled_ns=settled_ns,
         period_ns=1_000_000_000,
         tolerance=0.3,
         joint_names=["tendon_1", "tendon_2", "tendon_3"],
@@ -223,24 +222,22 @@ def still_after(history: list, stop_ns: int) -> list:
     return [(t, x if t <= stop_ns else held) for t, x in history]
 
 
-def test_the_window_runs_from_the_dead_time_or_a_period_before_to_the_features_stamp() -> None:
+def test_the_window_is_the_period_ending_at_the_features_stamp() -> None:
     history = swing(ACTION[:3], 0, 3_000 * MS)
-    newest, window = measured_window(history, 2_500 * MS, 2_000 * MS, 1_000 * MS)
+    newest, window = measured_window(history, 2_500 * MS, 1_000 * MS)
     assert newest == 3_000 * MS and window[0][0] == 1_500 * MS and window[-1][0] == 2_500 * MS
-    newest, window = measured_window(history, 2_500 * MS, 1_000 * MS, 1_000 * MS)  # features long after the dead time
-    assert window[0][0] == 1_000 * MS and window[-1][0] == 2_500 * MS
-    newest, window = measured_window(history, 9_000 * MS, 8_000 * MS, 1_000 * MS)  # joint_states lag the features
+    newest, window = measured_window(history, 9_000 * MS, 1_000 * MS)  # joint_states lag the features
     assert newest == 3_000 * MS and window == []
-    assert measured_window([], 1, 1, 1) == (None, [])
+    assert measured_window([], 1, 1) == (None, [])
 
 
 def test_the_commanded_swing_passes() -> None:
-    assert judge(swing(ACTION[:3], 0, 3_000 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS) == ("", False)
-    assert judge(swing(ACTION[:3], 0, 5_000 * MS), ACTION[:3], 4_900 * MS, 2_000 * MS) == ("", False)
+    assert judge(swing(ACTION[:3], 0, 3_000 * MS), ACTION[:3], 2_900 * MS) == ("", False)
+    assert judge(swing(ACTION[:3], 0, 5_000 * MS), ACTION[:3], 4_900 * MS) == ("", False)
 
 
 def test_a_weaker_swing_fails_naming_the_tendons() -> None:
-    problem, again = judge(swing(ACTION[:3] * [1.0, 0.5, 0.0], 0, 3_000 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
+    problem, again = judge(swing(ACTION[:3] * [1.0, 0.5, 0.0], 0, 3_000 * MS), ACTION[:3], 2_900 * MS)
     assert not again and problem.startswith("still: the tendons do not move with the commanded amplitude")
     assert "tendon_2 12.00 mm (2A = 24.00 mm), tendon_3 0.00 mm (2A = 36.00 mm)" in problem
     assert "tendon_1" not in problem
@@ -248,26 +245,39 @@ def test_a_weaker_swing_fails_naming_the_tendons() -> None:
 
 def test_joint_states_that_do_not_reach_the_features_stamp_are_waited_for_never_judged() -> None:
     # The motion before the CPG stopped (1.5 s) must not vouch for features stamped after it.
-    problem, again = judge(swing(ACTION[:3], 0, 1_500 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
+    problem, again = judge(swing(ACTION[:3], 0, 1_500 * MS), ACTION[:3], 2_900 * MS)
     assert again and problem.startswith("still: joint_states stale (newest 1.50 s, 1.40 s before the features' 2.90 s)")
-    problem, again = judge(swing(ACTION[:3], 0, 2_899 * MS), ACTION[:3], 2_900 * MS, 2_000 * MS)
+    problem, again = judge(swing(ACTION[:3], 0, 2_899 * MS), ACTION[:3], 2_900 * MS)
     assert again and "stale" in problem
-    problem, again = judge([], ACTION[:3], 2_900 * MS, 2_000 * MS)
+    problem, again = judge([], ACTION[:3], 2_900 * MS)
     assert again and "none received" in problem
 
 
-def test_a_stop_inside_the_window_fails_as_still() -> None:
+def test_a_stop_before_or_inside_the_period_fails_as_still() -> None:
     history = swing(ACTION[:3], 0, 5_000 * MS)
-    for stop_ns in (2_000 * MS, 3_500 * MS, 4_600 * MS, 4_850 * MS):  # any earlier period, or late in the last
-        problem, again = judge(still_after(history, stop_ns), ACTION[:3], 4_950 * MS, 2_000 * MS)
+    for stop_ns in (2_000 * MS, 3_500 * MS, 4_600 * MS, 4_850 * MS):  # an earlier period, or late in the last
+        problem, again = judge(still_after(history, stop_ns), ACTION[:3], 4_950 * MS)
         assert not again and problem.startswith("still: "), (stop_ns, problem)
-    problem, _ = judge(still_after(history, 4_850 * MS), ACTION[:3], 4_950 * MS, 2_000 * MS)
+    problem, _ = judge(still_after(history, 4_850 * MS), ACTION[:3], 4_950 * MS)
     assert "not moving over the last 0.10 s" in problem
-    assert judge(still_after(history, 4_960 * MS), ACTION[:3], 4_950 * MS, 2_000 * MS) == ("", False)
+    assert judge(still_after(history, 4_960 * MS), ACTION[:3], 4_950 * MS) == ("", False)
+
+
+def test_a_slow_start_before_the_features_period_does_not_count() -> None:
+    # A restarted cpg_node confirms the action before its commands reach the arm: the arm is still
+    # for a while after the dead time, then moves. Features of the period after that are its motion.
+    history = still_after(swing(ACTION[:3], 0, 6_000 * MS), 0)[:300] + swing(ACTION[:3], 3_010 * MS, 6_000 * MS)
+    assert judge(history, ACTION[:3], 5_900 * MS) == ("", False)
 
 
 def test_too_few_samples_cannot_show_a_period() -> None:
     sparse = swing(ACTION[:3], 0, 3_000 * MS, step_ns=300 * MS)
-    problem, again = judge(sparse, ACTION[:3], 2_700 * MS, 2_000 * MS)
+    problem, again = judge(sparse, ACTION[:3], 2_700 * MS)
     assert not again and "covering the CPG period before the features" in problem
     assert "4 samples over 0.90 s of 1 s" in problem
+
+
+def test_a_tail_with_samples_dropped_is_not_judged_still() -> None:
+    # A stalled executor dropped the last tenth's samples but one: the covered period has to do.
+    history = [(t, x) for t, x in swing(ACTION[:3], 0, 3_000 * MS) if not 2_820 * MS <= t < 2_900 * MS]
+    assert judge(history, ACTION[:3], 2_900 * MS) == ("", False)
