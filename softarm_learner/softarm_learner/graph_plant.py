@@ -40,7 +40,7 @@ import numpy as np
 
 from softarm_core.layout import ArmLayout
 
-from .motion_check import measured_window, motion_problem
+from .motion_check import Verdict, measured_window, motion_problem
 from .target_session import MeasurementFailed
 
 POLL_S = 0.05  # wall-clock granularity of every wait (abort, clock and shutdown checks)
@@ -215,7 +215,7 @@ class GraphPlant:
             seq0 = self._feature_seq
         t_pub = self._now_ns()
         motion = ""  # why the latest settled features were not this action's motion
-        judged = ""  # the same, from the latest features whose window joint_states did cover
+        judged = ""  # the same, from the latest features judged (a failure rather than an unknown)
         # Settled features whose window joint_states have not reached yet: judged again, not
         # replaced by newer features (joint_states that lag steadily would never reach those).
         pending: FeatureSample | None = None
@@ -238,12 +238,15 @@ class GraphPlant:
                     and s.settledness >= settings.threshold
                     and np.all(np.isfinite(s.features))
                 ):
-                    motion, again = self._motion_problem(action, s.stamp_ns, settings)
-                    if not motion:
+                    motion, verdict = self._motion_problem(action, s.stamp_ns, settings)
+                    if verdict is Verdict.OK:
                         return s.features.copy(), s.stamp_ns
-                    pending = s if again else None
-                    if not again:
-                        judged, seq0 = motion, s.seq  # judge the next sample
+                    pending = s if verdict is Verdict.WAIT else None
+                    if verdict is not Verdict.WAIT:
+                        seq0 = s.seq  # judge the next sample
+                        # A failure says more than features that could not tell.
+                        if verdict is Verdict.FAILED or not judged:
+                            judged = motion
                 if time.monotonic() > deadline:
                     raise MeasurementFailed(
                         f"{judged or motion} (within {settings.timeout_s:g} s)"
@@ -268,9 +271,9 @@ class GraphPlant:
                 time.sleep(POLL_S)
         return f"confirmed by {self.names.cpg_node}"
 
-    def _motion_problem(self, action: np.ndarray, stamp_ns: int, settings: PlantSettings) -> tuple[str, bool]:
+    def _motion_problem(self, action: np.ndarray, stamp_ns: int, settings: PlantSettings) -> tuple[str, Verdict]:
         if not settings.motion_check:
-            return "", False
+            return "", Verdict.OK
         period_ns = int(1e9 / self._cpg_frequency_hz)
         # Only the judged window is copied out under the lock: a pass over the whole history held
         # it long enough for the joint_states callback to fall behind and drop samples.

@@ -16,6 +16,7 @@ Pure functions, no ROS.
 from __future__ import annotations
 
 from collections.abc import Reversible, Sequence
+from enum import Enum
 
 import numpy as np
 
@@ -31,6 +32,15 @@ TAIL_MOTION = 0.01
 
 # What failed, the first word of a failure message: the learner's answer says which.
 STILL = "still"
+
+
+class Verdict(Enum):
+    """What a motion problem means for the features judged."""
+
+    OK = "ok"  # the tendons move as commanded: the features are this action's motion
+    WAIT = "wait"  # joint_states have not reached their stamp: judge the same features again
+    UNKNOWN = "unknown"  # samples dropped in their window: these cannot tell, judge the next ones
+    FAILED = "failed"  # the tendons did not move as commanded
 
 
 def measured_window(history: Reversible[Sample], stamp_ns: int, period_ns: int) -> tuple[int | None, list[Sample]]:
@@ -60,10 +70,9 @@ def motion_problem(
     tolerance: float,
     joint_names: Sequence[str],
     topic: str,
-) -> tuple[str, bool]:
+) -> tuple[str, Verdict]:
     """Why the tendons' motion in ``window`` (:func:`measured_window`) is not that of tendon
-    ``amplitudes`` ('' = it is), and whether to judge the same features again later (joint_states
-    have not yet reached the features' stamp)."""
+    ``amplitudes`` ('' = it is), and what that means for these features."""
     if newest is None or newest < stamp_ns:
         lag = (
             "none received"
@@ -74,15 +83,22 @@ def motion_problem(
         return (
             f"{STILL}: {topic} stale ({lag}): the motion of the features' window cannot be checked "
             f"(is sim_node or motor_node running? motion_check false skips it)"
-        ), True
+        ), Verdict.WAIT
+    if not _covered(window, period_ns):
+        span = window[-1][0] - window[0][0] if window else 0
+        return (
+            f"{STILL}: no {topic} covering the CPG period before the features ({len(window)} samples "
+            f"over {span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked "
+            f"(samples dropped? motion_check false skips it)"
+        ), Verdict.UNKNOWN
     want = 2.0 * np.asarray(amplitudes, dtype=float)
-    if problem := _period_problem(window, want, period_ns, tolerance, joint_names, topic):
-        return problem, False
+    if problem := _amplitude_problem(window, want, period_ns, tolerance, joint_names):
+        return problem, Verdict.FAILED
     tail_samples = [(t, x) for t, x in window if t >= stamp_ns - TAIL * period_ns]
     # Samples dropped there (a stalled executor): the covered period has to do. A shorter span
     # could hold a moving tendon's peak inside TAIL_MOTION.
     if not tail_samples or tail_samples[-1][0] - tail_samples[0][0] < MIN_COVERAGE * TAIL * period_ns:
-        return "", False
+        return "", Verdict.OK
     tail = np.array([x for _, x in tail_samples])
     ptp = tail.max(axis=0) - tail.min(axis=0)
     still = [j for j in range(len(want)) if want[j] > 0 and ptp[j] < TAIL_MOTION * want[j]]
@@ -91,29 +107,21 @@ def motion_problem(
         return (
             f"{STILL}: {names} not moving over the last {TAIL * period_ns / 1e9:.2f} s before the "
             f"features (the CPG stopped driving the arm)"
-        ), False
-    return "", False
+        ), Verdict.FAILED
+    return "", Verdict.OK
 
 
 def _covered(chunk: Sequence[Sample], period_ns: int) -> bool:
     return len(chunk) >= MIN_SAMPLES and chunk[-1][0] - chunk[0][0] >= MIN_COVERAGE * period_ns
 
 
-def _period_problem(
+def _amplitude_problem(
     chunk: Sequence[Sample],
     want: np.ndarray,
     period_ns: int,
     tolerance: float,
     joint_names: Sequence[str],
-    topic: str,
 ) -> str:
-    span = chunk[-1][0] - chunk[0][0] if chunk else 0
-    if not _covered(chunk, period_ns):
-        return (
-            f"{STILL}: no {topic} covering the CPG period before the features ({len(chunk)} samples over "
-            f"{span / 1e9:.2f} s of {period_ns / 1e9:g} s): the motion cannot be checked (samples "
-            f"dropped? motion_check false skips it)"
-        )
     x = np.array([x for _, x in chunk])
     ptp = x.max(axis=0) - x.min(axis=0)
     bad = [j for j in range(len(want)) if abs(ptp[j] - want[j]) > tolerance * want[j]]

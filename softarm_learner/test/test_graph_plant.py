@@ -17,7 +17,7 @@ import pytest
 
 from softarm_core.layout import ArmLayout
 from softarm_learner.graph_plant import GraphNames, GraphPlant, PlantSettings
-from softarm_learner.motion_check import measured_window, motion_problem
+from softarm_learner.motion_check import Verdict, measured_window, motion_problem
 from softarm_learner.target_session import MeasurementAborted, MeasurementFailed
 
 pytestmark = pytest.mark.unit
@@ -48,6 +48,7 @@ class FakeGraph:
         self.feature_lag_ns = 0  # features stamped this long before now (an estimator that stopped)
         self.joint_states = True
         self.joint_lag_ns = 0  # joint_states delivered this much sim time late (a busy executor)
+        self.joint_gaps: tuple[int, int] | None = None  # (every, for) ns: joint_states dropped (a stalled one)
         self._joint_queue: list[tuple[int, list[float]]] = []
         self.subscribers = 1
         self.now = 1_000_000_000
@@ -84,7 +85,8 @@ class FakeGraph:
             t = self.now / 1e9
             swing = self._amplitudes * np.sin(2 * math.pi * t + np.array([0.0, 2.1, 4.2])) if self.moving else 0 * t
             by_name = dict(zip(("tendon_1", "tendon_2", "tendon_3"), np.broadcast_to(swing, (3,))))
-            if self.joint_states or self.now < 1_100 * MS:
+            dropped = self.joint_gaps is not None and self.now % self.joint_gaps[0] < self.joint_gaps[1]
+            if (self.joint_states or self.now < 1_100 * MS) and not dropped:
                 self._joint_queue.append((self.now, [by_name.get(n, 9.9) for n in self.joint_names]))
             while self._joint_queue and self._joint_queue[0][0] <= self.now - self.joint_lag_ns:
                 stamp, positions = self._joint_queue.pop(0)
@@ -141,6 +143,9 @@ def test_an_abort_gives_up_the_trial(graph: FakeGraph) -> None:
         ("dead CPG", "/softarm/cpg_node did not confirm the action"),
         ("no subscriber", "no subscriber on /softarm/cpg/params (is cpg_node running?) within 0.7 s"),
         ("still arm", "still: the tendons do not move with the commanded amplitude"),
+        # Periods with samples dropped cannot tell; the answer is what the others showed.
+        ("still arm, samples dropped", "still: the tendons do not move with the commanded amplitude"),
+        ("samples dropped", "still: no /softarm/joint_states covering the CPG period before the features"),
         (
             "unsettled",
             "unsettled: no settled features on /softarm/estimator/features within 0.7 s: last settledness 0.300",
@@ -153,8 +158,14 @@ def test_an_abort_gives_up_the_trial(graph: FakeGraph) -> None:
 )
 def test_a_trial_without_a_measurement_fails_and_says_why(fault: str, message: str) -> None:
     graph = FakeGraph(
-        cpg_alive=fault != "dead CPG", moving=fault != "still arm", settledness=0.3 if fault == "unsettled" else 1.0
+        cpg_alive=fault != "dead CPG",
+        moving=not fault.startswith("still arm"),
+        settledness=0.3 if fault == "unsettled" else 1.0,
     )
+    # 0.9 s of every period dropped, or 1 s of every 3 s: the last features before the timeout (~4.5 s)
+    # cannot tell, earlier ones showed the still arm.
+    if "samples dropped" in fault:
+        graph.joint_gaps = (1_000 * MS, 900 * MS) if fault == "samples dropped" else (3_000 * MS, 1_000 * MS)
     graph.subscribers = 0 if fault == "no subscriber" else 1
     graph.features = fault != "no estimator"
     graph.feature_lag_ns = 60_000 * MS if fault == "stale features" else 0
@@ -202,7 +213,7 @@ def swing(amplitudes: np.ndarray, start_ns: int, end_ns: int, step_ns: int = 10 
     ]
 
 
-def judge(history: list, amplitudes: np.ndarray, stamp_ns: int) -> tuple[str, bool]:
+def judge(history: list, amplitudes: np.ndarray, stamp_ns: int) -> tuple[str, Verdict]:
     newest, window = measured_window(history, stamp_ns, 1_000_000_000)
     return motion_problem(
         window,
@@ -232,52 +243,56 @@ def test_the_window_is_the_period_ending_at_the_features_stamp() -> None:
 
 
 def test_the_commanded_swing_passes() -> None:
-    assert judge(swing(ACTION[:3], 0, 3_000 * MS), ACTION[:3], 2_900 * MS) == ("", False)
-    assert judge(swing(ACTION[:3], 0, 5_000 * MS), ACTION[:3], 4_900 * MS) == ("", False)
+    assert judge(swing(ACTION[:3], 0, 3_000 * MS), ACTION[:3], 2_900 * MS) == ("", Verdict.OK)
+    assert judge(swing(ACTION[:3], 0, 5_000 * MS), ACTION[:3], 4_900 * MS) == ("", Verdict.OK)
 
 
 def test_a_weaker_swing_fails_naming_the_tendons() -> None:
-    problem, again = judge(swing(ACTION[:3] * [1.0, 0.5, 0.0], 0, 3_000 * MS), ACTION[:3], 2_900 * MS)
-    assert not again and problem.startswith("still: the tendons do not move with the commanded amplitude")
+    problem, verdict = judge(swing(ACTION[:3] * [1.0, 0.5, 0.0], 0, 3_000 * MS), ACTION[:3], 2_900 * MS)
+    assert verdict is Verdict.FAILED and problem.startswith(
+        "still: the tendons do not move with the commanded amplitude"
+    )
     assert "tendon_2 12.00 mm (2A = 24.00 mm), tendon_3 0.00 mm (2A = 36.00 mm)" in problem
     assert "tendon_1" not in problem
 
 
 def test_joint_states_that_do_not_reach_the_features_stamp_are_waited_for_never_judged() -> None:
     # The motion before the CPG stopped (1.5 s) must not vouch for features stamped after it.
-    problem, again = judge(swing(ACTION[:3], 0, 1_500 * MS), ACTION[:3], 2_900 * MS)
-    assert again and problem.startswith("still: joint_states stale (newest 1.50 s, 1.40 s before the features' 2.90 s)")
-    problem, again = judge(swing(ACTION[:3], 0, 2_899 * MS), ACTION[:3], 2_900 * MS)
-    assert again and "stale" in problem
-    problem, again = judge([], ACTION[:3], 2_900 * MS)
-    assert again and "none received" in problem
+    problem, verdict = judge(swing(ACTION[:3], 0, 1_500 * MS), ACTION[:3], 2_900 * MS)
+    assert verdict is Verdict.WAIT and problem.startswith(
+        "still: joint_states stale (newest 1.50 s, 1.40 s before the features' 2.90 s)"
+    )
+    problem, verdict = judge(swing(ACTION[:3], 0, 2_899 * MS), ACTION[:3], 2_900 * MS)
+    assert verdict is Verdict.WAIT and "stale" in problem
+    problem, verdict = judge([], ACTION[:3], 2_900 * MS)
+    assert verdict is Verdict.WAIT and "none received" in problem
 
 
 def test_a_stop_before_or_inside_the_period_fails_as_still() -> None:
     history = swing(ACTION[:3], 0, 5_000 * MS)
     for stop_ns in (2_000 * MS, 3_500 * MS, 4_600 * MS, 4_850 * MS):  # an earlier period, or late in the last
-        problem, again = judge(still_after(history, stop_ns), ACTION[:3], 4_950 * MS)
-        assert not again and problem.startswith("still: "), (stop_ns, problem)
+        problem, verdict = judge(still_after(history, stop_ns), ACTION[:3], 4_950 * MS)
+        assert verdict is Verdict.FAILED and problem.startswith("still: "), (stop_ns, problem)
     problem, _ = judge(still_after(history, 4_850 * MS), ACTION[:3], 4_950 * MS)
     assert "not moving over the last 0.10 s" in problem
-    assert judge(still_after(history, 4_960 * MS), ACTION[:3], 4_950 * MS) == ("", False)
+    assert judge(still_after(history, 4_960 * MS), ACTION[:3], 4_950 * MS) == ("", Verdict.OK)
 
 
 def test_a_slow_start_before_the_features_period_does_not_count() -> None:
     # A restarted cpg_node confirms the action before its commands reach the arm: the arm is still
     # for a while after the dead time, then moves. Features of the period after that are its motion.
     history = still_after(swing(ACTION[:3], 0, 6_000 * MS), 0)[:300] + swing(ACTION[:3], 3_010 * MS, 6_000 * MS)
-    assert judge(history, ACTION[:3], 5_900 * MS) == ("", False)
+    assert judge(history, ACTION[:3], 5_900 * MS) == ("", Verdict.OK)
 
 
 def test_too_few_samples_cannot_show_a_period() -> None:
     sparse = swing(ACTION[:3], 0, 3_000 * MS, step_ns=300 * MS)
-    problem, again = judge(sparse, ACTION[:3], 2_700 * MS)
-    assert not again and "covering the CPG period before the features" in problem
+    problem, verdict = judge(sparse, ACTION[:3], 2_700 * MS)
+    assert verdict is Verdict.UNKNOWN and "covering the CPG period before the features" in problem
     assert "4 samples over 0.90 s of 1 s" in problem
 
 
 def test_a_tail_with_samples_dropped_is_not_judged_still() -> None:
     # A stalled executor dropped the last tenth's samples but one: the covered period has to do.
     history = [(t, x) for t, x in swing(ACTION[:3], 0, 3_000 * MS) if not 2_820 * MS <= t < 2_900 * MS]
-    assert judge(history, ACTION[:3], 2_900 * MS) == ("", False)
+    assert judge(history, ACTION[:3], 2_900 * MS) == ("", Verdict.OK)
