@@ -3,7 +3,8 @@
 Each is stopped three ways: SIGINT; SIGINT and a second SIGINT 50 ms later (what ``ros2 launch``
 plus the terminal's Ctrl-C deliver); SIGTERM. Each must exit 0 without a traceback, with its
 cleanup run once: motor_node writes Torque Enable (64) = 0 to every motor, learner_node saves
-the policy a learn request changed exactly once (while a request is still running).
+the policy a learn goal changed exactly once (while the goal is still running), and that goal
+gets its result (aborted: node shutdown) before the node goes.
 
 One start-up per variant and group: sim + cpg + estimator + learner (on sim time, learning),
 then motor_node + tracker_node on in-process emulators, then pcc_rig_emulator alone.
@@ -31,7 +32,11 @@ from softarm_learner.rbf import RBFEncoder
 from softarm_learner.spaces import SIMULATION_ACTIONS, StateSpace
 
 pytest.importorskip("rclpy")
-from softarm_interfaces.srv import SetTarget  # noqa: E402
+import rclpy  # noqa: E402
+from action_msgs.msg import GoalStatus  # noqa: E402
+from rclpy.action import ActionClient  # noqa: E402
+
+from softarm_interfaces.action import ReachTarget  # noqa: E402
 
 pytestmark = [pytest.mark.graph, pytest.mark.drivers]
 
@@ -158,8 +163,10 @@ def test_graph_nodes_stop_cleanly_and_the_learner_saves_once(
     }
     for name, proc in started.items():
         wait_line(procs, proc, "learner_node ready" if name == "learner_node" else f"]: {name}: ")
-    # A long learn request, still running at the signal: one finished iteration = a changed policy.
-    req = SetTarget.Request(
+    # A long learn goal, still running at the signal: one finished iteration = a changed policy.
+    client = ActionClient(rclpy_node, ReachTarget, "/softarm/learner/reach_target")
+    assert client.wait_for_server(timeout_sec=STARTUP), "learner/reach_target not available"
+    goal = ReachTarget.Goal(
         amplitude_x=TARGET[0],
         amplitude_y=TARGET[1],
         amplitude_z=TARGET[2],
@@ -168,15 +175,22 @@ def test_graph_nodes_stop_cleanly_and_the_learner_saves_once(
         mode="learn",
         max_iterations=1000,
         tolerance=1e-6,
-        wait=False,
     )
-    resp = helpers.call_service(rclpy_node, SetTarget, "/softarm/learner/set_target", req, timeout=STARTUP)
-    assert resp.success, resp.message
+    sent = client.send_goal_async(goal)
+    rclpy.spin_until_future_complete(rclpy_node, sent, timeout_sec=STARTUP)
+    assert sent.done() and sent.result().accepted, "the learn goal was not accepted"
+    result = sent.result().get_result_async()
     wait_line(procs, started["learner_node"], "learn iteration 1/", timeout=60.0)
 
     send(list(started.values()), variant)
+    # The running goal gets its result before the node goes (a client waiting on it must not hang).
+    rclpy.spin_until_future_complete(rclpy_node, result, timeout_sec=STOP)
     outputs = assert_clean_exits(procs, started)
     learner = outputs["learner_node"]
+    assert result.done(), f"the running goal got no result before learner_node exited:\n{learner}"
+    status, answer = result.result().status, result.result().result
+    assert status == GoalStatus.STATUS_ABORTED and "node shutdown" in answer.message, (status, answer.message)
+    assert answer.iterations >= 1
     # One save: _save_policy logs "]: saved policy to ..." once per call (close() also prints it).
     assert learner.count("]: saved policy to") == 1, learner
     assert learner.count(f"]: saved policy to {saved} (shutdown)") == 1, learner

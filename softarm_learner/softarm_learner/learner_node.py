@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -295,6 +296,12 @@ class LearnerNode(Node):
             self.get_logger().debug(f"progress not published: {exc!r}")
 
     # --- shutdown ------------------------------------------------------------------------------
+    def drain(self) -> Callable[[], bool]:
+        """At a stop, while the executor still runs: end the running request, so that a goal gets
+        its result (sent by an executor task) before the node goes. Returns "drained"."""
+        self._server.stop()
+        return lambda: self._server.idle() and self._reach.idle()
+
     def close(self) -> None:
         """Stop a running request, then save what was learned (param save_on_shutdown)."""
         self._server.close()
@@ -309,6 +316,7 @@ def main(args: list[str] | None = None) -> int:
         "learner_node",
         args,
         executor=lambda: MultiThreadedExecutor(num_threads=EXECUTOR_THREADS),
+        drain=LearnerNode.drain,
         cleanup=LearnerNode.close,
     )
 

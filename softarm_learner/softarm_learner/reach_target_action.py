@@ -65,6 +65,7 @@ class ReachTargetAction:
         self._log = node.get_logger()
         self._goal_lock = threading.Lock()  # goal state changes: abort-previous vs a goal's own end
         self._goal_handle: ServerGoalHandle | None = None
+        self._executing = 0  # execute callbacks that have not returned yet
         # Not destroyed explicitly (unlike ros2/examples' destroy()): jazzy's MultiThreadedExecutor
         # may still run a handler it queued before shutdown, and one that takes from a destroyed
         # server leaves "exception was never retrieved" on stderr. It goes with the process.
@@ -105,7 +106,24 @@ class ReachTargetAction:
         self._log.info("learner/reach_target: cancel requested")
         return CancelResponse.ACCEPT
 
+    def idle(self) -> bool:
+        """No goal is being executed and each one so far has its result (rclpy sets a goal's result
+        future after the execute callback returns; sending it to the client is an executor task)."""
+        with self._goal_lock:
+            if self._executing:
+                return False
+        return all(f.done() for f in list(getattr(self._action, "_result_futures", {}).values()))
+
     def _execute(self, goal_handle: ServerGoalHandle) -> ReachTarget.Result:
+        with self._goal_lock:
+            self._executing += 1
+        try:
+            return self._run_goal(goal_handle)
+        finally:
+            with self._goal_lock:
+                self._executing -= 1
+
+    def _run_goal(self, goal_handle: ServerGoalHandle) -> ReachTarget.Result:
         result = ReachTarget.Result(
             success=False, achieved=[math.nan] * 5, error=math.nan, cpg_params=[math.nan] * self._action_size
         )

@@ -152,6 +152,8 @@ class RequestServer:
             defaults, settings = self._configure()
             policy = self._store.policy
             try:
+                if self._stopping.is_set():
+                    raise Refusal("learner_node is shutting down")
                 request = validate_request(fields, policy, defaults)
                 if admit is not None and (why := admit()):
                     raise Refusal(why)
@@ -223,12 +225,23 @@ class RequestServer:
         if session.preempt_requested or self._stopping.is_set() or not self._alive():
             raise MeasurementAborted
 
-    def close(self) -> None:
-        """Stop the running request (its worker lets go within ~POLL_S) and accept no waits."""
+    def stop(self) -> None:
+        """Start no more requests and pre-empt the running one (its worker lets go within ~POLL_S)."""
         self._stopping.set()
         session = self.slot.current
         if session is not None and not session.done.is_set():
             session.preempt("node shutdown")
+
+    def idle(self) -> bool:
+        """No request is running (after :meth:`stop`: none will)."""
+        session = self.slot.current
+        return session is None or session.done.is_set()
+
+    def close(self) -> None:
+        """:meth:`stop`, and wait (bounded) until the running request has let go."""
+        self.stop()
+        session = self.slot.current
+        if session is not None:
             session.done.wait(SHUTDOWN_WAIT_S)
 
     # --- the worker ----------------------------------------------------------------------------

@@ -7,7 +7,9 @@ and a second Ctrl-C (``ros2 launch`` forwards one, the terminal sends another) r
 KeyboardInterrupt inside the cleanup. Here SIGINT and SIGTERM only *record* the request: the
 spin loop sees it within ``POLL_S``, stops dispatching, the cleanup runs exactly once with the
 context still valid, repeated signals are counted and ignored, and only then is the node
-destroyed and rclpy shut down. Exit code 0.
+destroyed and rclpy shut down. Exit code 0. A node with work in flight (an action goal whose
+client waits for its result) drains it first: ``drain`` ends that work while the executor still
+spins, for at most ``DRAIN_S``, since rclpy sends an action result from an executor task.
 
 A node dies with whatever started it (``ros2 launch``, ``ros2 run``, softarm-bringup, a test):
 run_node asks the kernel for SIGTERM when the parent exits (Linux ``PR_SET_PDEATHSIG``), which
@@ -30,6 +32,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from types import FrameType
@@ -43,6 +46,8 @@ from rclpy.signals import SignalHandlerOptions
 
 POLL_S = 0.1  # spin granularity: how late a signal is noticed (Python handlers run between waits)
 CALLBACK_WAIT_S = 5.0  # how long callbacks still running in executor threads may take to finish
+DRAIN_S = 5.0  # how long a node's drain may keep the executor spinning after a stop
+DRAIN_POLL_S = 0.02
 # From the start of the interpreter's exit (threads joined, DDS torn down) to a forced one; a
 # supervisor escalates to SIGKILL after 10 s, so a healthy exit takes far less.
 EXIT_GRACE_S = 15.0
@@ -191,6 +196,7 @@ def run_node(
     args: list[str] | None = None,
     *,
     executor: Callable[[], Executor] | None = None,
+    drain: Callable[[Node], Callable[[], bool]] | None = None,
     cleanup: Callable[[Node], None] | None = None,
 ) -> int:
     """demo_nodes_py-style main: init, spin until SIGINT/SIGTERM or shutdown, clean up once.
@@ -198,7 +204,10 @@ def run_node(
     A ValueError while constructing the node (ParameterError and the like) is a refused
     configuration: logged without a traceback, exit code 2.
 
-    ``executor`` builds the executor (default: SingleThreadedExecutor); ``cleanup`` runs once,
+    ``executor`` builds the executor (default: SingleThreadedExecutor); ``drain``, at a stop
+    signal, starts ending the node's work in flight and returns whether it has ended: the executor
+    spins on (at most ``DRAIN_S``) until it has and every callback a finished future scheduled
+    (an action result to send) has run; ``cleanup`` runs once,
     after dispatching has stopped and before the node is destroyed, with the context still
     valid (torque off, ports closed, policy saved); further signals cannot interrupt it.
     A signal, KeyboardInterrupt, an external rclpy shutdown, or any error raised once shutdown
@@ -234,6 +243,8 @@ def run_node(
             logger.info(f"ignored during shutdown: {e!r}")
         if stop.requested:
             logger.info(f"{stop.describe()}: shutting down")
+            if drain is not None and not _drained(ex, drain(node)):
+                logger.warning(f"work still in flight after {DRAIN_S:g} s of draining; shutting down anyway")
     finally:
         if stop.orphaned:
             _outlive_the_reader()
@@ -245,6 +256,26 @@ def run_node(
             logger.info(f"ignored {stop.repeats} further signal(s) during shutdown")
         rclpy.try_shutdown()
     return code
+
+
+def _drained(executor: Executor, drained: Callable[[], bool]) -> bool:
+    """Spin ``executor`` until ``drained()`` and no future's done callback waits to run, or DRAIN_S."""
+    deadline = time.monotonic() + DRAIN_S
+    while executor.context.ok() and time.monotonic() < deadline:
+        if drained() and not _callbacks_pending(executor):
+            return True
+        with contextlib.suppress(Exception):  # a failed take while the graph goes away
+            executor.spin_once(timeout_sec=DRAIN_POLL_S)
+    return False
+
+
+def _callbacks_pending(executor: Executor) -> bool:
+    """A task made by ``create_task`` (a future's done callback: no entity) has not finished."""
+    lock = getattr(executor, "_tasks_lock", None)
+    if lock is None:
+        return False
+    with lock:
+        return any(entity is None and not task.done() for task, entity, _ in getattr(executor, "_tasks", ()))
 
 
 def _finish(node: Node, ex: Executor | None, cleanup: Callable[[Node], None] | None, logger: RcutilsLogger) -> int:
