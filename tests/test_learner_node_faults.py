@@ -15,6 +15,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import process_tree
 import pytest
 from graph_support import NS, STARTUP, TIME_SCALE, LearnerFactory, Probe, executable, held_out, target_request
 
@@ -317,12 +318,14 @@ def test_a_cpg_killed_mid_trial_yields_no_iteration_after_the_kill(
             60.0,
             "the first iteration",
         )
-        # Half way through the next trial's 2 s dead time (sim time, as the CPG stamps it).
-        probe.spin_until(lambda: commands, 30.0, "cpg/command")
-        kill_after = commands[-1] + 1_000_000_000
-        probe.spin_until(lambda: commands[-1] >= kill_after, 30.0, "sim time 1 s into the next trial")
-        graph.kill_cpg()
-        probe.spin_until(future.done, 120.0, "the learn request's answer")
+        # Half way through the next trial's 2 s dead time (sim time, as the CPG stamps it), with a
+        # CPU hog beside the rig: joint_states then lag the features (the case that once counted).
+        with process_tree.cpu_hog(seconds=300):
+            probe.spin_until(lambda: commands, 30.0, "cpg/command")
+            kill_after = commands[-1] + 1_000_000_000
+            probe.spin_until(lambda: commands[-1] >= kill_after, 30.0, "sim time 1 s into the next trial")
+            graph.kill_cpg()
+            probe.spin_until(future.done, 120.0, "the learn request's answer")
     finally:
         probe.node.destroy_subscription(sub)
         graph.start_cpg()
