@@ -8,6 +8,14 @@ One oscillator per tendon of the arm (3N for N modules of three tendons, docs/DE
 
 All oscillators are coupled to all others. The coupling is not multiplied by rj (the paper
 drops Ijspeert's rj factor). An action is (A1..An, ψ2..ψn): length 2n − 1.
+
+With K > 1 harmonics (softarm_core.cpg_action) each oscillator also drives K − 1 phase-locked
+harmonic oscillators, each with its own amplitude dynamics and a phase locked to k·θi + χk,i:
+
+    dθk,i/dt = k·dθi/dt + n·w·sin(k·θi + χk,i − θk,i)
+    xi       = ri·(1 + cos θi) + Σ_{k≥2} rk,i·(1 + cos θk,i)     ∈ [0, 2·Σ_k Ak,i]
+
+K = 1 runs exactly the code of the paper's CPG.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softarm_core.cpg_action import ActionLayout
 from softarm_core.layout import SINGLE_MODULE
 
 N_OSCILLATORS = SINGLE_MODULE.n_tendons  # of the default one-module arm
@@ -107,6 +116,20 @@ def locked_outputs(actions: np.ndarray, phase: np.ndarray) -> np.ndarray:
     return theta
 
 
+def harmonic_steady_outputs(actions: np.ndarray, t: np.ndarray, config: CPGConfig, layout: ActionLayout) -> np.ndarray:
+    """:func:`steady_outputs` of K-harmonic actions (..., 2nK − 1) → x (..., N, n) with
+    xi = Σ_k Ak,i·(1 + cos(k(ωt + ψi) + χk,i)); K = 1 is :func:`steady_outputs` itself."""
+    if layout.harmonics == 1:
+        return steady_outputs(layout.check(actions), t, config)
+    amp, phase = layout.split(layout.check(actions))
+    wt = config.omega * np.asarray(t, dtype=float)[:, None]  # (N, 1)
+    x = np.zeros(amp.shape[:-2] + (wt.shape[0], layout.n_tendons))
+    for k in range(1, layout.harmonics + 1):
+        theta = k * (wt + phase[..., None, 0, :]) + (phase[..., None, k - 1, :] if k > 1 else 0.0)
+        x += amp[..., None, k - 1, :] * (1.0 + np.cos(theta))
+    return x
+
+
 class CPGNetwork:
     """Streaming integrator: call :meth:`step` at the control rate, change parameters any time.
 
@@ -115,37 +138,65 @@ class CPGNetwork:
     """
 
     def __init__(
-        self, config: CPGConfig | None = None, action: np.ndarray | None = None, n_oscillators: int = N_OSCILLATORS
+        self,
+        config: CPGConfig | None = None,
+        action: np.ndarray | None = None,
+        n_oscillators: int = N_OSCILLATORS,
+        harmonics: int = 1,
     ) -> None:
         if n_oscillators < 1:
             raise ValueError(f"a CPG needs at least one oscillator, got {n_oscillators}")
         self.config = config or CPGConfig()
         self.n = n = int(n_oscillators)
-        self._y = np.zeros(3 * n)
+        self.layout = ActionLayout(n, harmonics)
+        self.harmonics = h = self.layout.harmonics
+        # Harmonics 2..K: phases, amplitudes and amplitude rates, (K − 1)·n each, after (θ, r, ṙ).
+        self._y = np.zeros(3 * n * h)
         self._target_amplitude = np.zeros(n)
         self._bias = np.zeros((n, n))
+        self._harmonic_amplitude = np.zeros((h - 1, n))
+        self._harmonic_phase = np.zeros((h - 1, n))  # χk,i
+        self._k = np.arange(2, h + 1)[:, None]  # (K − 1, 1)
         self.time = 0.0
         if action is not None:
             self.set_action(action)
             # Start phase-locked so a fresh network needs no phase transient.
-            self.theta = phase_offsets(self.action) % TWO_PI
+            self.theta = phase_offsets(self.action[: 2 * n - 1]) % TWO_PI
+            if h > 1:
+                locked = self._k * self.theta[None, :] + self._harmonic_phase
+                self._y[3 * n : 3 * n + (h - 1) * n] = np.mod(locked, TWO_PI).ravel()
 
     theta = property(lambda self: self._y[: self.n], lambda self, v: self._y.__setitem__(slice(0, self.n), v))
     r = property(
         lambda self: self._y[self.n : 2 * self.n], lambda self, v: self._y.__setitem__(slice(self.n, 2 * self.n), v)
     )
     dr = property(
-        lambda self: self._y[2 * self.n :], lambda self, v: self._y.__setitem__(slice(2 * self.n, 3 * self.n), v)
+        lambda self: self._y[2 * self.n : 3 * self.n],
+        lambda self, v: self._y.__setitem__(slice(2 * self.n, 3 * self.n), v),
     )
 
     @property
     def action(self) -> np.ndarray:
-        return np.concatenate([self._target_amplitude, self._bias[0, 1:]])
+        base = np.concatenate([self._target_amplitude, self._bias[0, 1:]])
+        if self.harmonics == 1:
+            return base
+        blocks = np.concatenate([self._harmonic_amplitude, self._harmonic_phase], axis=1).ravel()
+        return np.concatenate([base, blocks])
 
     def set_action(self, action: np.ndarray) -> None:
-        a = validate_actions(action, self.n)
+        n = self.n
+        if self.harmonics == 1:
+            a = validate_actions(action, n)
+        else:
+            a = self.layout.check(action)
+            if a.ndim != 1:
+                raise ValueError(f"one CPG action at a time, got shape {a.shape}")
+            blocks = a[2 * n - 1 :].reshape(self.harmonics - 1, 2 * n)
+            self._harmonic_amplitude = blocks[:, :n].copy()
+            self._harmonic_phase = blocks[:, n:].copy()
+            a = a[: 2 * n - 1]
         psi = phase_offsets(a)
-        self._target_amplitude = a[: self.n].copy()
+        self._target_amplitude = a[:n].copy()
         self._bias = psi[None, :] - psi[:, None]  # Φij = ψj − ψi
 
     def set_frequency(self, frequency_hz: float) -> None:
@@ -163,18 +214,35 @@ class CPGNetwork:
         ddr = cfg.alpha * (0.25 * cfg.alpha * (self._target_amplitude - r) - dr)
         return np.concatenate([cfg.omega + cfg.coupling * coupling, dr, ddr])
 
+    def _harmonic_derivative(self, y: np.ndarray) -> np.ndarray:
+        """d/dt of the whole state with harmonics: the oscillators' own derivative, then the
+        harmonic phases (locked to k·θi + χk,i at rate n·w) and amplitudes (the same dynamics)."""
+        cfg, n, m = self.config, self.n, (self.harmonics - 1) * self.n
+        base = self._derivative(y[: 3 * n])
+        theta_h = y[3 * n : 3 * n + m].reshape(-1, n)
+        r_h, dr_h = y[3 * n + m : 3 * n + 2 * m], y[3 * n + 2 * m :]
+        lock = np.sin(self._k * y[:n] + self._harmonic_phase - theta_h)
+        dtheta_h = self._k * base[:n] + (n * cfg.coupling) * lock
+        ddr_h = cfg.alpha * (0.25 * cfg.alpha * (self._harmonic_amplitude.ravel() - r_h) - dr_h)
+        return np.concatenate([base, dtheta_h.ravel(), dr_h, ddr_h])
+
     def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance by dt seconds with classic RK4; return (x, dx/dt)."""
         if not np.isfinite(dt) or dt <= 0.0:
             raise ValueError(f"CPG step dt must be a finite positive number, got {dt!r}")
         y = self._y
-        k1 = self._derivative(y)
-        k2 = self._derivative(y + 0.5 * dt * k1)
-        k3 = self._derivative(y + 0.5 * dt * k2)
-        k4 = self._derivative(y + dt * k3)
+        f = self._derivative if self.harmonics == 1 else self._harmonic_derivative
+        k1 = f(y)
+        k2 = f(y + 0.5 * dt * k1)
+        k3 = f(y + 0.5 * dt * k2)
+        k4 = f(y + dt * k3)
         y = y + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        # Wrapping each phase by whole turns leaves every sin(θj − θi − Φij) unchanged.
+        # Wrapping each phase by whole turns leaves every sin(θj − θi − Φij) unchanged (and
+        # every sin(k·θi + χ − θk,i): k is a whole number).
         y[: self.n] = np.mod(y[: self.n], TWO_PI)
+        if self.harmonics > 1:
+            m = (self.harmonics - 1) * self.n
+            y[3 * self.n : 3 * self.n + m] = np.mod(y[3 * self.n : 3 * self.n + m], TWO_PI)
         self._y = y
         self.time += dt
         return self.outputs()
@@ -182,7 +250,22 @@ class CPGNetwork:
     def outputs(self) -> tuple[np.ndarray, np.ndarray]:
         """Current tendon commands x (m) and their rates dx/dt (m/s)."""
         n = self.n
+        if self.harmonics > 1:
+            return self._harmonic_outputs()
         dtheta = self._derivative(self._y)[:n]
         theta, r, dr = self._y[:n], self._y[n : 2 * n], self._y[2 * n :]
         cos_t = np.cos(theta)
         return r * (1.0 + cos_t), dr * (1.0 + cos_t) - r * np.sin(theta) * dtheta
+
+    def _harmonic_outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`outputs` with harmonics: every raised cosine summed per tendon."""
+        n, m, y = self.n, (self.harmonics - 1) * self.n, self._y
+        d = self._harmonic_derivative(y)
+        theta = np.concatenate([y[:n], y[3 * n : 3 * n + m]]).reshape(-1, n)
+        r = np.concatenate([y[n : 2 * n], y[3 * n + m : 3 * n + 2 * m]]).reshape(-1, n)
+        dr = np.concatenate([y[2 * n : 3 * n], y[3 * n + 2 * m :]]).reshape(-1, n)
+        dtheta = np.concatenate([d[:n], d[3 * n : 3 * n + m]]).reshape(-1, n)
+        cos_t = np.cos(theta)
+        x = (r * (1.0 + cos_t)).sum(axis=0)
+        dx = (dr * (1.0 + cos_t) - r * np.sin(theta) * dtheta).sum(axis=0)
+        return x, dx
