@@ -3,6 +3,9 @@ batches of actions), ``CalibratedExactPlant`` the same for an arm that is not th
 (softarm_sim.calibration); ``StreamingPlant`` runs the loop as the rig does: the streaming CPG
 drives the simulated arm, the tracker samples feed a streaming estimator, and the trial ends when
 it has settled. The interface they implement is :class:`softarm_core.plant.Plant`.
+
+The closed-form plants take ``harmonics`` K: actions of the K-harmonic CPG (softarm_core.cpg_action)
+in, K-harmonic features (6K − 1, softarm_core.harmonics) out; K = 1 is the paper's five.
 """
 
 from __future__ import annotations
@@ -12,7 +15,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from softarm_core.cpg_action import ActionLayout
 from softarm_core.features import fundamental_basis, sampled_features
+from softarm_core.harmonics import sampled_harmonic_features
 from softarm_core.layout import ArmLayout, ModuleGeometry, as_layout
 from softarm_core.plant import FeatureEstimator, StreamingArm
 from softarm_cpg.network import CPGConfig, CPGNetwork, validate_actions
@@ -30,16 +35,23 @@ class ExactPlant:
 
     SAMPLES = 32
 
-    def __init__(self, cpg: CPGConfig, arm: ArmLayout | ModuleGeometry, fidelity: Fidelity = KINEMATIC) -> None:
+    def __init__(
+        self, cpg: CPGConfig, arm: ArmLayout | ModuleGeometry, fidelity: Fidelity = KINEMATIC, harmonics: int = 1
+    ) -> None:
         self.cpg, self.layout, self.fidelity = cpg, as_layout(arm), fidelity
-        self._steady = SteadyState(cpg, self.layout, fidelity, samples=self.SAMPLES)
+        self._steady = SteadyState(cpg, self.layout, fidelity, samples=self.SAMPLES, harmonics=harmonics)
+        self.harmonics = self._steady.harmonics
+        self.action_layout = ActionLayout.for_arm(self.layout, self.harmonics)
 
     def measure(self, actions: np.ndarray) -> np.ndarray:
-        """Features (..., 5) for actions (..., 2n − 1), in one vectorised batch."""
+        """Features (..., 5) for actions (..., 2n − 1), in one vectorised batch (K harmonics:
+        (..., 6K − 1) for (..., 2nK − 1))."""
         return self._steady.features(actions)
 
     def measure_one(self, action: np.ndarray) -> np.ndarray:
         """Features (5,) of one action (2n − 1,): the same maths as :meth:`measure`."""
+        if self.harmonics > 1:
+            return self._steady.features_unchecked(self.action_layout.check(action))
         return self._steady.features_unchecked(check_action(action, self.layout))
 
 
@@ -63,11 +75,13 @@ class CalibratedExactPlant(ExactPlant):
     the tracker rotation (the translation does not change the features). An ExactPlant, so the
     experiment measures it in vectorised batches."""
 
-    def __init__(self, cpg: CPGConfig, model: SimModel, fidelity: Fidelity = KINEMATIC) -> None:
+    def __init__(self, cpg: CPGConfig, model: SimModel, fidelity: Fidelity = KINEMATIC, harmonics: int = 1) -> None:
         fidelity = model.fidelity(fidelity)
-        super().__init__(cpg, model.layout, fidelity)
+        super().__init__(cpg, model.layout, fidelity, harmonics)
         self.model = model
-        self._tendons = SteadyState(cpg, None, fidelity, samples=self.SAMPLES)
+        # K = 1: the tendons need no layout (and are computed as they always were).
+        tendon_arm = None if self.harmonics == 1 else self.layout
+        self._tendons = SteadyState(cpg, tendon_arm, fidelity, samples=self.SAMPLES, harmonics=self.harmonics)
         self._kinematics = kinematics(as_layout(model.layout))
         self._basis = fundamental_basis(self.SAMPLES, self.SAMPLES)
 
@@ -77,10 +91,14 @@ class CalibratedExactPlant(ExactPlant):
         return self.model.calibration.to_tracker(self._kinematics.tip_position(x))
 
     def measure(self, actions: np.ndarray) -> np.ndarray:
+        if self.harmonics > 1:
+            return sampled_harmonic_features(self.tip(actions), self._basis, self._tendons.upper)
         self.layout.check_action(actions)
         return sampled_features(self.tip(actions), self._basis)
 
     def measure_one(self, action: np.ndarray) -> np.ndarray:
+        if self.harmonics > 1:
+            return self.measure(self.action_layout.check(action))
         return self.measure(check_action(action, self.layout))
 
 

@@ -1,0 +1,81 @@
+"""The PCC plant's response to a K-harmonic CPG action (softarm_sim.steady, softarm_sim.plant):
+K = 1 unchanged, K = 2 the features of the tip that the K-harmonic tendons draw."""
+
+import numpy as np
+import pytest
+
+from softarm_core.cpg_action import ActionLayout
+from softarm_core.features import fourier_features
+from softarm_core.harmonics import harmonic_features
+from softarm_core.layout import ArmLayout
+from softarm_cpg.network import CPGConfig, harmonic_steady_outputs
+from softarm_sim.calibration import ArmCalibration, SimModel
+from softarm_sim.fidelity import REALISTIC
+from softarm_sim.pcc import tip_position
+from softarm_sim.plant import CalibratedExactPlant, ExactPlant
+from softarm_sim.steady import SteadyState, steady_features
+
+pytestmark = pytest.mark.unit
+
+BASE = np.array([0.012, 0.008, 0.016, np.deg2rad(120.0), np.deg2rad(240.0)])
+HARMONIC = np.array([0.004, 0.0, 0.006, 0.5, -1.0, 2.0])
+ACTION_2 = np.concatenate([BASE, HARMONIC])
+
+
+@pytest.mark.parametrize("modules", [1, 2])
+def test_k1_is_unchanged_and_k2_with_no_harmonics_has_the_same_five(modules: int) -> None:
+    layout = ArmLayout.uniform(modules)
+    rng = np.random.default_rng(2)
+    actions = np.concatenate(
+        [rng.uniform(0.005, 0.02, (6, layout.n_tendons)), rng.uniform(1.0, 5.0, (6, layout.n_tendons - 1))], axis=1
+    )
+    plant = ExactPlant(CPGConfig(), layout)
+    k1 = ExactPlant(CPGConfig(), layout, harmonics=1)
+    assert np.array_equal(plant.measure(actions), k1.measure(actions))
+    assert np.array_equal(plant.measure_one(actions[0]), k1.measure_one(actions[0]))
+    padded = ActionLayout.for_arm(layout, 2).extend(actions, 1)
+    k2 = ExactPlant(CPGConfig(), layout, harmonics=2).measure(padded)
+    assert k2.shape == (6, 11)
+    assert np.allclose(k2[:, :5], plant.measure(actions), atol=1e-15)
+
+
+def test_k2_features_are_those_of_the_tip_the_tendons_draw() -> None:
+    cfg, layout = CPGConfig(), ArmLayout.uniform(1)
+    steady = SteadyState(cfg, layout, samples=64, harmonics=2)
+    x = harmonic_steady_outputs(ACTION_2, np.arange(64) / 64, cfg, ActionLayout(3, 2))
+    assert np.allclose(steady.tendons(ACTION_2), x, atol=1e-15)
+    tip = tip_position(x, layout)
+    assert np.allclose(steady.tip(ACTION_2), tip, atol=1e-15)
+    assert np.allclose(steady.features(ACTION_2), harmonic_features(tip, 64, 2), atol=1e-12)
+    assert np.allclose(steady.features(ACTION_2)[:5], fourier_features(tip, 64), atol=1e-15)
+
+
+def test_the_lag_acts_on_each_harmonic_with_its_own_response() -> None:
+    cfg, layout = CPGConfig(), ArmLayout.uniform(1)
+    steady = SteadyState(cfg, layout, REALISTIC, samples=64, harmonics=2)
+    x = steady.tendons(ACTION_2)
+    raw = harmonic_steady_outputs(ACTION_2, np.arange(64) / 64, cfg, ActionLayout(3, 2))
+    spec_raw, spec = np.fft.rfft(raw, axis=0), np.fft.rfft(x, axis=0)
+    for k in (1, 2):
+        assert np.allclose(spec[k], spec_raw[k] * REALISTIC.lag_response(k * cfg.omega), atol=1e-12)
+    assert np.allclose(steady.features(ACTION_2), harmonic_features(tip_position(x, layout), 64, 2), atol=1e-12)
+
+
+def test_plants_and_module_functions_take_harmonics() -> None:
+    cfg, layout = CPGConfig(), ArmLayout.uniform(1)
+    f = ExactPlant(cfg, layout, harmonics=2).measure_one(ACTION_2)
+    assert f.shape == (11,) and f[5] > 0.0
+    assert np.allclose(steady_features(ACTION_2, cfg, layout, samples=32, harmonics=2), f, atol=1e-12)
+    with pytest.raises(ValueError, match="11 components"):
+        ExactPlant(cfg, layout, harmonics=2).measure_one(BASE)
+    with pytest.raises(ValueError, match="needs the arm's layout"):
+        SteadyState(cfg, None, harmonics=2)
+    model = SimModel(layout, ArmCalibration((1.0, 0.9, 1.0), (0.0, 0.0, 0.0)))
+    identity = SimModel(layout, ArmCalibration.identity(3))
+    assert np.allclose(CalibratedExactPlant(cfg, identity, harmonics=2).measure_one(ACTION_2), f, atol=1e-12)
+    mismatched = CalibratedExactPlant(cfg, model, harmonics=2)
+    assert mismatched.measure(ACTION_2[None]).shape == (1, 11)
+    k1 = CalibratedExactPlant(cfg, model)
+    assert np.allclose(
+        mismatched.measure_one(np.concatenate([BASE, np.zeros(6)]))[:5], k1.measure_one(BASE), atol=1e-15
+    )
