@@ -4,6 +4,11 @@ Both map to unit boxes that the RBF encoder and the actors work in: [0, 1]^(2n �
 action of an arm with n tendons (sized by its :class:`ArmLayout`), [0, 1]^5 for the tip
 features. Phase dimensions are angles: their ranges may straddle ±π, and a range that covers
 most of the circle is treated as periodic.
+
+With K harmonics (softarm_core.cpg_action) the drawing box (:meth:`ActionSpace.for_drawing`) is
+[0, 1]^(2nK − 1): fundamental amplitudes [0, 0.02] m, every phase on the whole circle, per harmonic
+k >= 2 amplitudes in [0, (max − 2·A1max)/(2(K − 1))], so 2·Σ_k Ak,i ≤ the tendon's
+``MAX_TENDON_M`` at every corner: tendons only pull and never pass their range.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from functools import cached_property
 
 import numpy as np
 
+from softarm_core.cpg_action import ActionLayout, harmonic_box_high
 from softarm_core.features import N_FEATURES, wrap_angle_one
 from softarm_core.features import wrap_angle as wrap_pi
 from softarm_core.layout import SINGLE_MODULE, ArmLayout
@@ -26,6 +32,7 @@ AMPLITUDE_M = (0.005, 0.02)
 PHASE_21_DEG = (100.0, 140.0)
 PHASE_31_DEG = (220.0, 260.0)
 INTER_MODULE_DEG = (-20.0, 20.0)
+MAX_TENDON_M = 0.06  # sim_node's max_tendon: the command's range is [0, MAX_TENDON_M]
 
 
 def _check_finite(name: str, values: np.ndarray | tuple[float, ...], size: int | None = None) -> np.ndarray:
@@ -38,22 +45,32 @@ def _check_finite(name: str, values: np.ndarray | tuple[float, ...], size: int |
 
 @dataclass(frozen=True)
 class ActionSpace:
-    """CPG action box: n amplitudes (m or motor units) then n − 1 phases relative to oscillator 1 (rad)."""
+    """CPG action box: n amplitudes (m or motor units) then n − 1 phases relative to oscillator 1
+    (rad); with ``harmonics`` K > 1, then per harmonic k >= 2 n amplitudes and n phases χk,i."""
 
     low: tuple[float, ...]
     high: tuple[float, ...]
+    harmonics: int = 1
 
     def __post_init__(self) -> None:
         lo = _check_finite("action low", self.low)
         hi = _check_finite("action high", self.high, lo.size)
-        try:
-            n = oscillator_count(lo.size)
-        except ValueError as exc:
-            raise ValueError(f"action box: {exc}") from exc
+        if self.harmonics != 1:
+            k = int(self.harmonics)
+            n, rest = divmod(lo.size + 1, 2 * k) if k >= 1 else (0, 1)
+            if rest or n < 1:
+                raise ValueError(f"action box: a {k}-harmonic CPG action has 2nK - 1 components, got {lo.size}")
+            amplitudes = ActionLayout(n, k).amplitude_mask
+        else:
+            try:
+                n = oscillator_count(lo.size)
+            except ValueError as exc:
+                raise ValueError(f"action box: {exc}") from exc
+            amplitudes = np.arange(lo.size) < n
         if np.any(hi <= lo):
             raise ValueError(f"action ranges must be non-empty (low < high), got low={lo}, high={hi}")
-        if np.any(lo[:n] < 0.0):
-            raise ValueError(f"action amplitudes must be >= 0, got low={lo[:n]}")
+        if np.any(lo[amplitudes] < 0.0):
+            raise ValueError(f"action amplitudes must be >= 0, got low={lo[amplitudes]}")
 
     @property
     def size(self) -> int:
@@ -61,7 +78,14 @@ class ActionSpace:
 
     @property
     def n_tendons(self) -> int:
+        if self.harmonics != 1:
+            return (self.size + 1) // (2 * self.harmonics)
         return oscillator_count(self.size)
+
+    @property
+    def layout(self) -> ActionLayout:
+        """Where each component sits (K harmonics of n oscillators)."""
+        return ActionLayout(self.n_tendons, self.harmonics)
 
     @classmethod
     def for_layout(
@@ -89,7 +113,37 @@ class ActionSpace:
         hi = [amplitude[1]] * layout.n_tendons + [np.deg2rad(r[1]) for r in phases]
         return cls(tuple(float(v) for v in lo), tuple(float(v) for v in hi))
 
+    @classmethod
+    def for_drawing(
+        cls,
+        layout: ArmLayout = SINGLE_MODULE,
+        harmonics: int = 1,
+        amplitude: tuple[float, float] = (0.0, AMPLITUDE_M[1]),
+        max_tendon: float = MAX_TENDON_M,
+    ) -> ActionSpace:
+        """The box a drawing is solved in: fundamental amplitudes in ``amplitude``, every phase (ψj
+        and χk,i) on the whole circle [−π, π], per harmonic k >= 2 amplitudes in
+        [0, :func:`~softarm_core.cpg_action.harmonic_box_high`]. Wider than the paper's box, whose
+        ψ2, ψ3 (120° apart ± 20°) always turn the tip round: no line or figure-eight there."""
+        k = ActionLayout.for_arm(layout, harmonics).harmonics
+        n = layout.n_tendons
+        lo = [float(amplitude[0])] * n + [-np.pi] * (n - 1)
+        hi = [float(amplitude[1])] * n + [np.pi] * (n - 1)
+        if k > 1:
+            top = harmonic_box_high(float(amplitude[1]), k, max_tendon)
+            lo += ([0.0] * n + [-np.pi] * n) * (k - 1)
+            hi += ([top] * n + [np.pi] * n) * (k - 1)
+        return cls(tuple(lo), tuple(hi), k)
+
+    @property
+    def periodic(self) -> np.ndarray:
+        """True where a component is a phase whose range is the whole circle (wrap, never clip)."""
+        span = np.asarray(self.high) - np.asarray(self.low)
+        return ~self.layout.amplitude_mask & (span >= TWO_PI - 1e-9)
+
     def fits(self, layout: ArmLayout) -> bool:
+        if self.harmonics != 1:
+            return self.size == ActionLayout.for_arm(layout, self.harmonics).size
         return self.size == layout.action_size
 
     @cached_property
