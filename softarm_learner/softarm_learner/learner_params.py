@@ -11,6 +11,7 @@ from softarm_ros.params import Param
 from .cacla import Exploration
 from .graph_plant import PlantSettings
 from .learner import REFINERS, LearnSettings, Refine
+from .policy_limits import MAX_MODULES
 from .request import RequestDefaults
 
 Get = Callable[[str], Any]  # a parameter's current value by name
@@ -20,7 +21,7 @@ PARAMS = [
         "modules",
         1,
         "modules of the arm in series (three tendons each): a policy for another layout is refused",
-        (1, 100),
+        (1, MAX_MODULES),
         read_only=True,
     ),
     Param(

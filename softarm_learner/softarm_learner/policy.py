@@ -4,6 +4,10 @@ The policy is the RBF layout, state normalisation, action box, reward ranges, th
 drives, the weights and a version. The file is a NumPy ``.npz`` (no pickles) with a JSON header,
 written atomically: a crash mid-save leaves the previous policy intact. Version 2 stores the
 arm layout; version 1 files (before N modules) load as the one-module arm.
+
+A file is bounded before it is read and its weights are judged once they are
+(:mod:`~softarm_learner.policy_limits`): float weights whose outputs stay near the action box.
+A policy that would be refused on loading is not saved either.
 """
 
 from __future__ import annotations
@@ -18,8 +22,9 @@ import numpy as np
 from softarm_core.layout import SINGLE_MODULE, ArmLayout
 
 from .cacla import CACLA
-from .header_npz import read_header_npz, write_header_npz
+from .header_npz import read_header_npz, shorten, write_header_npz
 from .learner import Episode, Learner, LearnSettings, Proposal
+from .policy_limits import MAX_MODULES, POLICY_LIMITS, output_problem
 from .rbf import RBFEncoder
 from .reward import TargetReward
 from .spaces import ActionSpace, StateSpace
@@ -88,6 +93,8 @@ class Policy(Learner):
         for what, w in (("actor", self.agent.actor_weights), ("critic", self.agent.critic_weights)):
             if not np.all(np.isfinite(w)):  # a diverged policy must not replace a good file
                 raise PolicyError(f"not saving the policy to {path}: its {what} weights are non-finite")
+        if why := output_problem(self.agent):  # nor one this build would refuse to load
+            raise PolicyError(f"not saving the policy to {path}: {why}")
         enc = self.agent.encoder
         header = {
             "format": FORMAT,
@@ -103,36 +110,57 @@ class Policy(Learner):
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Policy:
+        """The policy in ``path``; PolicyError naming the file and the reason if it is not one."""
         path = Path(path)
-        header, arrays = read_header_npz(path, "policy", FORMAT, READABLE_VERSIONS, ("actor", "critic"), PolicyError)
-        actor, critic = arrays["actor"], arrays["critic"]
+        header, arrays = read_header_npz(
+            path, "policy", FORMAT, READABLE_VERSIONS, ("actor", "critic"), PolicyError, POLICY_LIMITS
+        )
         try:
-            layout = ArmLayout.from_dict(header["layout"]) if "layout" in header else SINGLE_MODULE
-            space = StateSpace(
-                tuple(_numbers(header["state_space"]["low"], "state_space low", 5)),
-                tuple(_numbers(header["state_space"]["width"], "state_space width", 5)),
-            )
-            centers, width = header["rbf"]["centers"], _numbers([header["rbf"]["width"]], "rbf width", 1)[0]
-            if not isinstance(centers, int) or isinstance(centers, bool):
-                raise ValueError(f"rbf centers must be an integer, got {centers!r}")
-            encoder = RBFEncoder(space, centers, float(width))
-            n = layout.action_size
-            actions = ActionSpace(
-                tuple(_numbers(header["action_space"]["low"], "action_space low", n)),
-                tuple(_numbers(header["action_space"]["high"], "action_space high", n)),
-            )
-            ranges = _numbers(header["amplitude_ranges"], "amplitude_ranges", 3)
-            if np.any(ranges <= 0.0):
-                raise ValueError(f"amplitude_ranges must be > 0 (the reward divides by them), got {ranges.tolist()}")
-            metadata = header.get("metadata", {})
-            if not isinstance(metadata, dict):
-                raise ValueError(f"metadata must be a JSON object, got {type(metadata).__name__}")
-            agent = CACLA(encoder, actions.size, actor=_weights(actor, "actor"), critic=_weights(critic, "critic"))
-            return cls(agent, actions, ranges, metadata, layout)
+            policy = cls._from_file(header, arrays["actor"], arrays["critic"])
+            if why := output_problem(policy.agent):
+                raise ValueError(why)
+            return policy
         except KeyError as exc:
-            raise PolicyError(f"{path} is not a valid policy: header field {exc} missing") from exc
+            raise PolicyError(shorten(f"{path} is not a valid policy: header field {exc} missing")) from exc
         except (TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
-            raise PolicyError(f"{path} is not a valid policy: {exc}") from exc
+            raise PolicyError(shorten(f"{path} is not a valid policy: {exc}")) from exc
+
+    @classmethod
+    def _from_file(cls, header: dict, actor: np.ndarray, critic: np.ndarray) -> Policy:
+        layout = ArmLayout.from_dict(header["layout"]) if "layout" in header else SINGLE_MODULE
+        if layout.n_modules > MAX_MODULES:
+            raise ValueError(f"{layout.n_modules} modules, more than the {MAX_MODULES} a policy may drive")
+        space = StateSpace(
+            tuple(_numbers(header["state_space"]["low"], "state_space low", 5)),
+            tuple(_numbers(header["state_space"]["width"], "state_space width", 5)),
+        )
+        centers, width = header["rbf"]["centers"], _numbers([header["rbf"]["width"]], "rbf width", 1)[0]
+        if not isinstance(centers, int) or isinstance(centers, bool):
+            raise ValueError(f"rbf centers must be an integer, got {centers!r}")
+        encoder = RBFEncoder(space, centers, float(width))
+        n = layout.action_size
+        actions = ActionSpace(
+            tuple(_numbers(header["action_space"]["low"], "action_space low", n)),
+            tuple(_numbers(header["action_space"]["high"], "action_space high", n)),
+        )
+        ranges = _numbers(header["amplitude_ranges"], "amplitude_ranges", 3)
+        if np.any(ranges <= 0.0):
+            raise ValueError(f"amplitude_ranges must be > 0 (the reward divides by them), got {ranges.tolist()}")
+        metadata = header.get("metadata", {})
+        if not isinstance(metadata, dict):
+            raise ValueError(f"metadata must be a JSON object, got {type(metadata).__name__}")
+        agent = CACLA(encoder, actions.size, actor=_weights(actor, "actor"), critic=_weights(critic, "critic"))
+        return cls(agent, actions, ranges, metadata, layout)
+
+
+def policy_file_problem(path: Path) -> str:
+    """Why an existing file is not a softarm policy file ('' = it is one): a regular file within
+    the size limit whose header names the policy format (its weights are not read)."""
+    try:
+        read_header_npz(path, "policy", FORMAT, READABLE_VERSIONS, (), PolicyError, POLICY_LIMITS)
+    except PolicyError as exc:
+        return str(exc)
+    return ""
 
 
 def _numbers(value: object, what: str, size: int) -> np.ndarray:
@@ -150,9 +178,10 @@ def _numbers(value: object, what: str, size: int) -> np.ndarray:
 
 
 def _weights(arr: np.ndarray, what: str) -> np.ndarray:
-    """Stored weights: a numeric array of finite values (shapes are CACLA's check)."""
-    if arr.dtype.kind not in "fiu":
-        raise ValueError(f"{what} weights must be numbers, got dtype {arr.dtype}")
+    """Stored weights: a float array of finite values (shapes are CACLA's check). Integers are not
+    weights a policy saves: an int8 array is a file of another kind, however it converts."""
+    if arr.dtype.kind != "f":
+        raise ValueError(f"{what} weights must be floating point, got dtype {arr.dtype}")
     bad = int(np.count_nonzero(~np.isfinite(arr)))
     if bad:
         raise ValueError(f"{what} weights are non-finite ({bad} of {arr.size} values NaN or inf)")
