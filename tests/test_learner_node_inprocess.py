@@ -8,15 +8,19 @@ test_learner_node_faults.py.
 
 from __future__ import annotations
 
+import io
 import math
+import os
 import threading
 import time
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from softarm_learner import policy_store
 from softarm_learner.cacla import CACLA
 from softarm_learner.policy import Policy
 from softarm_learner.rbf import RBFEncoder
@@ -249,10 +253,8 @@ def test_a_symlink_out_of_policy_dir_is_refused(make_node: NodeFactory, dirs: tu
         result = set_string(node, "save_file", str(bad))
         assert not result.successful and "outside policy_dir" in result.reason, (bad, result.reason)
     before = (outside / "policy.npz").read_bytes()
-    # Replaced by a symlink after the check: the save still refuses to follow it out.
-    (inside / "later.npz").write_bytes(b"")
+    # Made a symlink after the check: the save still refuses to follow it out.
     assert set_string(node, "save_file", str(inside / "later.npz")).successful
-    (inside / "later.npz").unlink()
     (inside / "later.npz").symlink_to(outside / "policy.npz")
     resp = node._on_save(Trigger.Request(), Trigger.Response())
     assert not resp.success and "outside policy_dir" in resp.message, resp.message
@@ -280,3 +282,98 @@ def test_an_explicit_policy_dir_confines_the_start_up_paths(make_node: NodeFacto
     assert not result.successful  # read-only: a peer cannot widen it
     desc = node.describe_parameter("policy_dir")
     assert desc.read_only and desc.type == ParameterType.PARAMETER_STRING
+
+
+# --- issue 14 items 2-4 and 8: hostile policy files, and files the node must not replace -------
+WAIT_S = 30.0
+
+
+def _npy(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()
+
+
+def write_zip_bomb(path: Path, good: Path, inflated: int = 64 << 20) -> Path:
+    """``good`` with an actor of zeros that inflates to ``inflated`` bytes, over the cap (the
+    unit tests, test_policy_files.py, refuse a GiB one; this one is quicker to write)."""
+    with np.load(good) as z:
+        header, critic, cols = z["header"], z["critic"], z["actor"].shape[1]
+    block_rows = 4096
+    rows = inflated // (8 * cols * block_rows) * block_rows
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        zf.writestr("header.npy", _npy(header))
+        zf.writestr("critic.npy", _npy(critic))
+        with zf.open("actor.npy", "w", force_zip64=True) as fh:
+            np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (rows, cols)})
+            block = bytes(8 * cols * block_rows)
+            for _ in range(rows // block_rows):
+                fh.write(block)
+    return path
+
+
+def test_a_reload_of_a_zip_bomb_is_refused_while_a_request_is_answered(
+    make_node: NodeFactory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    good = make_policy().save(tmp_path / "policy.npz")
+    bomb = write_zip_bomb(tmp_path / "bomb.npz", good)
+    node = make_node(policy_file=good)
+    before = node._policy
+    assert set_string(node, "policy_file", str(bomb)).successful
+    # The reload held inside its read of the file: a request must be answered meanwhile.
+    reading, release = threading.Event(), threading.Event()
+    real_load = policy_store.Policy.load
+
+    def held(path: Path) -> Policy:
+        reading.set()
+        release.wait(3 * WAIT_S)  # longer than the request is given: it cannot be answered by this ending
+        return real_load(path)
+
+    monkeypatch.setattr(policy_store.Policy, "load", staticmethod(held))
+    reloads: list[Trigger.Response] = []
+    reload = threading.Thread(
+        target=lambda: reloads.append(node._on_reload(Trigger.Request(), Trigger.Response())), daemon=True
+    )
+    reload.start()
+    try:
+        assert reading.wait(WAIT_S)
+        answered: list[SetTarget.Response] = []
+        request = threading.Thread(target=lambda: answered.append(call(node, target_request())), daemon=True)
+        request.start()
+        request.join(WAIT_S)
+        assert answered and answered[0].success, "a request waited for a reload's read of its file"
+    finally:
+        release.set()
+        reload.join(WAIT_S)
+    assert reloads and not reloads[0].success and "actor inflates to" in reloads[0].message, reloads
+    assert node._policy is before  # the refused file changed nothing
+    monkeypatch.undo()  # and unheld, the bomb is refused from its zip directory the same way
+    resp = node._on_reload(Trigger.Request(), Trigger.Response())
+    assert not resp.success and "actor inflates to" in resp.message and node._policy is before, resp.message
+
+
+def test_save_file_names_only_policy_files(make_node: NodeFactory, dirs: tuple[Path, Path]) -> None:
+    inside, _ = dirs
+    node = make_node(policy_file=inside / "policy.npz")
+    workspace, fifo, notes = inside / "workspace.npz", inside / "fifo.npz", inside / "notes.txt"
+    np.savez(workspace, actions=np.zeros((3, 5)), features=np.zeros((3, 5)))
+    os.mkfifo(fifo)
+    notes.write_text("mine")
+    stats = {p: os.lstat(p) for p in (workspace, fifo, notes)}
+    for bad, reason in (
+        (workspace, "not a readable policy file: it has no array 'header'"),
+        (fifo, "is a FIFO"),
+        (notes, "does not end in .npz"),
+    ):
+        result = set_string(node, "save_file", str(bad))
+        assert not result.successful and reason in result.reason, (bad, result.reason)
+        assert node.get_parameter("save_file").value == ""
+    # policy_file may name it (reading is harmless and refused), but saving there is refused too.
+    assert set_string(node, "policy_file", str(workspace)).successful
+    reload = node._on_reload(Trigger.Request(), Trigger.Response())
+    assert not reload.success and node._policy is not None, reload.message
+    resp = node._on_save(Trigger.Request(), Trigger.Response())
+    assert not resp.success and "no array 'header'" in resp.message, resp.message
+    assert {p: os.lstat(p) for p in stats} == stats
+    assert set_string(node, "save_file", str(inside / "policy.npz")).successful  # its own policy file
+    assert node._on_save(Trigger.Request(), Trigger.Response()).success

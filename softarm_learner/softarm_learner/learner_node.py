@@ -204,7 +204,7 @@ class LearnerNode(Node):
             if p.name == "refine" and (why := refine_problem(p.value)):
                 return SetParametersResult(successful=False, reason=why)
             if p.name in ("policy_file", "save_file") and isinstance(p.value, str):
-                if why := self._store.path_problem(p.value):
+                if why := self._store.path_problem(p.value, writing=p.name == "save_file"):
                     return SetParametersResult(successful=False, reason=f"{p.name}: {why}")
         return SetParametersResult(successful=True)
 
@@ -245,8 +245,10 @@ class LearnerNode(Node):
         return resp
 
     def _on_reload(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        resp.success, resp.message = self._server.when_idle(
-            lambda: self._store.load(self._policy_file()), "reloading the policy"
+        # The file is read and checked first, outside every lock a request needs; only the swap
+        # waits for no request to run.
+        resp.success, resp.message = self._store.load(
+            self._policy_file(), when=lambda swap: self._server.when_idle(swap, "reloading the policy")
         )
         return resp
 
