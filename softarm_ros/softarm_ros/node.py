@@ -232,15 +232,7 @@ def run_node(
         logger = node.get_logger()
         ex = executor() if executor is not None else SingleThreadedExecutor()
         ex.add_node(node)
-        try:
-            while not stop.requested and ex.context.ok():
-                ex.spin_once(timeout_sec=POLL_S)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except Exception as e:
-            if not (stop.requested or not ex.context.ok()):
-                raise
-            logger.info(f"ignored during shutdown: {e!r}")
+        _spin(ex, stop, logger)
         if stop.requested:
             logger.info(f"{stop.describe()}: shutting down")
             if drain is not None and not _drained(ex, drain(node)):
@@ -256,6 +248,19 @@ def run_node(
             logger.info(f"ignored {stop.repeats} further signal(s) during shutdown")
         rclpy.try_shutdown()
     return code
+
+
+def _spin(ex: Executor, stop: StopRequest, logger: RcutilsLogger) -> None:
+    """Dispatch callbacks until a stop signal or the context's shutdown."""
+    try:
+        while not stop.requested and ex.context.ok():
+            ex.spin_once(timeout_sec=POLL_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as e:
+        if not (stop.requested or not ex.context.ok()):
+            raise
+        logger.info(f"ignored during shutdown: {e!r}")
 
 
 def _drained(executor: Executor, drained: Callable[[], bool]) -> bool:
