@@ -277,7 +277,9 @@ def test_a_cpg_restarted_mid_session_never_yields_a_still_arm_iteration(
     errors = [float(p["error"]) for p in probe.progress if p["error"] != "nan"]
     print(f"CPG restarted mid-session: {resp.message}; iteration errors {np.round(errors, 3).tolist()}")
     assert max(errors) < 2.0, errors  # a motionless arm's error is ~4
-    assert resp.success or any(w in resp.message for w in ("cpg_node", "peak-to-peak")), resp.message
+    # A failure names its kind: cpg_node unconfirmed, the arm still, or (sim_node runs in lock-step
+    # with the CPG's commands, so sim time stalls until the restarted CPG is up) a stale clock.
+    assert resp.success or re.search(r"cpg_node|\b(still|stale): ", resp.message), resp.message
     assert proc.poll() is None
     assert math.isfinite(resp.error) or not resp.success
 

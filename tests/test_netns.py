@@ -221,9 +221,11 @@ def test_set_target_across_two_network_namespaces(
     achieved = np.array(resp["achieved"])
     assert np.all(np.isfinite(achieved))
     assert resp["error"] == pytest.approx(float(error(target, achieved, policy.amplitude_ranges)))
-    # Measured through the emulated rig: the error the closed form predicts for its servo lag.
+    # Measured through the emulated rig: the error the closed form predicts for its servo lag. The
+    # rig runs on wall time, so a starved machine adds lag (0.058 against 0.029 seen at load 16);
+    # a still arm or a wrong action is off by far more (~4, ~0.5).
     predicted = float(predicted_errors(policy, target[None], RIG_LAG_S)[0])
-    assert resp["error"] == pytest.approx(predicted, abs=0.02)
+    assert resp["error"] == pytest.approx(predicted, abs=0.05)
 
     # The data went over the veth both ways: poses and joint_states to the workstation
     # (80 Hz poses + 50 Hz joint_states for seconds: far more than discovery's few kB), commands back.
