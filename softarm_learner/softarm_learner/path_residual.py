@@ -48,9 +48,22 @@ class PathResidual:
         self.phasors = features_to_phasors(target)  # (K, 3)
         self._k = np.arange(1, self.harmonics + 1)
 
+    def aligned(self, features: np.ndarray) -> np.ndarray:
+        """Phasors (..., K, 3) of ``features`` referenced to the target's fundamental: shifted in
+        time so that Σ_a conj(C^target_1,a)·C_1,a is real and positive.
+
+        The features' own reference, arg C_1,x, turns wildly with the action where x's fundamental
+        is small (a figure-eight whose x axis carries only the second harmonic): held against a
+        fixed θ, a residual in that frame would have no useful derivative. Referenced to the
+        fundamental the target asks for, it is smooth wherever the path is near the target."""
+        p = features_to_phasors(features)
+        z = np.sum(np.conj(self.phasors[0]) * p[..., 0, :], axis=-1)
+        rho = np.angle(z)[..., None, None]  # 0 where z is 0: the features' own frame
+        return p * np.exp(-1j * self._k[:, None] * rho)
+
     def shifted(self, features: np.ndarray, theta: float) -> np.ndarray:
-        """Canonical phasors (..., K, 3) of ``features`` shifted by θ."""
-        return features_to_phasors(features) * np.exp(1j * self._k * theta)[:, None]
+        """:meth:`aligned` phasors (..., K, 3) of ``features`` shifted by θ."""
+        return self.aligned(features) * np.exp(1j * self._k * theta)[:, None]
 
     def __call__(self, features: np.ndarray, theta: float) -> np.ndarray:
         """r (..., 6K) at shift θ (rad of the fundamental)."""
@@ -64,7 +77,7 @@ class PathResidual:
 
     def best_theta(self, features: np.ndarray) -> float:
         """The shift of ``features``' path that brings it closest to the target's."""
-        z = np.sum(np.conj(self.phasors) * features_to_phasors(features), axis=1)
+        z = np.sum(np.conj(self.phasors) * self.aligned(features), axis=1)
         return best_shift(z)
 
     def rms(self, features: np.ndarray) -> float:
