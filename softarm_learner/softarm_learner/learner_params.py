@@ -40,7 +40,8 @@ PARAMS = [
     Param(
         "save_file",
         "",
-        "where learner/save_policy and shutdown write the policy ('' = policy_file); must lie in policy_dir",
+        "where learner/save_policy and shutdown write the policy ('' = policy_file); must lie in policy_dir "
+        "and be a new *.npz or a policy file (never another file: docs/security.md)",
     ),
     Param("save_on_shutdown", True, "save the policy on shutdown if a learn request updated it"),
     Param(
