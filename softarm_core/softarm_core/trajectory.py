@@ -13,7 +13,9 @@ the DFT of §6. What the K harmonics leave out is reported as ``unmodelled_rms_m
 
 from __future__ import annotations
 
+import csv
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -154,3 +156,35 @@ def periodic_path_features(
         rms_m=rms_of_phasors(c),
         unmodelled_rms_m=float(np.sqrt(np.mean(np.sum(resid * resid, axis=1)))),
     )
+
+
+def read_csv(
+    path: str | os.PathLike[str], frequency_hz: float | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One period of a trajectory from a CSV file: a header naming the columns ``t, x, y, z``
+    (seconds, metres; any order, other columns refused) or ``x, y, z`` with ``frequency_hz`` (the
+    rows then uniform over one period, the first not repeated). Returns (points (N, 3), stamps (N,));
+    a ValueError says which file, row or column is wrong."""
+    with open(path, newline="") as f:
+        rows = [row for row in csv.reader(f) if row and any(cell.strip() for cell in row)]
+    if not rows:
+        raise ValueError(f"{path}: empty, need a header t,x,y,z (or x,y,z) and one row per sample")
+    header = [cell.strip().lower() for cell in rows[0]]
+    if sorted(header) not in (["t", "x", "y", "z"], ["x", "y", "z"]):
+        raise ValueError(f"{path}: need columns t,x,y,z (s, m) or x,y,z (m), got {','.join(rows[0])}")
+    values = np.empty((len(rows) - 1, len(header)))
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise ValueError(f"{path}: row {i} has {len(row)} values, the header {len(header)}")
+        try:
+            values[i - 2] = [float(cell) for cell in row]
+        except ValueError as exc:
+            raise ValueError(f"{path}: row {i}: not a number ({exc})") from exc
+    points = values[:, [header.index(a) for a in "xyz"]]
+    if "t" in header:
+        if frequency_hz is not None:
+            raise ValueError(f"{path}: has a t column: the stamps give the frequency, do not give one too")
+        return points, values[:, header.index("t")]
+    if frequency_hz is None or not (math.isfinite(frequency_hz) and frequency_hz > 0.0):
+        raise ValueError(f"{path}: no t column, so a frequency > 0 Hz is needed, got {frequency_hz!r}")
+    return points, np.arange(len(points)) / (len(points) * frequency_hz)

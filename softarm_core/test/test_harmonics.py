@@ -147,3 +147,27 @@ def test_shape_options_are_checked() -> None:
         shape_path("square", 0.02)
     p, _ = shape_path("ellipse", 0.04, rpy_deg=(90.0, 0.0, 0.0), centre=(0.0, 0.0, 0.2))
     assert np.allclose(np.ptp(p, axis=0)[[0, 2]], [0.04, 0.02], atol=1e-4) and np.ptp(p[:, 1]) < 1e-12
+
+
+def test_a_csv_of_one_period(tmp_path) -> None:
+    from softarm_core.trajectory import read_csv
+
+    points, stamps = shape_path("limacon", 0.03, samples=20)
+    rows = "\n".join(f"{z:.9f},{x:.9f},{t:.6f},{y:.9f}" for (x, y, z), t in zip(points, stamps))
+    (tmp_path / "a.csv").write_text("z, x, t, y\n" + rows + "\n")
+    p, t = read_csv(tmp_path / "a.csv")
+    assert np.allclose(p, points, atol=1e-9) and np.allclose(t, stamps)
+    (tmp_path / "b.csv").write_text("x,y,z\n" + "\n".join(",".join(map(str, q)) for q in points))
+    p, t = read_csv(tmp_path / "b.csv", frequency_hz=0.5)
+    assert np.isclose(periodic_path_features(p, t, 2).frequency_hz, 0.5)
+    for text, message in [
+        ("a,b,c\n1,2,3\n", "need columns"),
+        ("x,y,z\n1,2\n", "row 2 has 2 values"),
+        ("x,y,z\n1,2,zz\n", "row 2: not a number"),
+        ("", "empty"),
+    ]:
+        (tmp_path / "c.csv").write_text(text)
+        with pytest.raises(ValueError, match=message):
+            read_csv(tmp_path / "c.csv", frequency_hz=1.0)
+    with pytest.raises(ValueError, match="a frequency"):
+        read_csv(tmp_path / "b.csv")

@@ -128,6 +128,15 @@ class ModelInverse(Learner):
         w = self._workspace[:, :3]
         return np.maximum(w.max(axis=0) - w.min(axis=0), 1e-6)
 
+    @cached_property
+    def reach_m(self) -> np.ndarray:
+        """Per axis the largest Σ_k |C_k,a| (m) on the sampled workspace: how far the tip swings."""
+        w = self._workspace
+        swing = w[:, :3].copy()
+        for k in range(2, self.harmonics + 1):
+            swing += w[:, 5 + 6 * (k - 2) : 8 + 6 * (k - 2)]
+        return swing.max(axis=0)
+
     @property
     def states(self) -> StateSpace:
         return StateSpace.from_features(self._workspace[:, :5])

@@ -122,3 +122,27 @@ def test_batch_model_of_a_plant_with_only_measure_one():
 
     out = batch_model(OneAtATime())(SIMULATION_ACTIONS.sample(3, np.random.default_rng(2)))
     assert out.shape == (3, feature_count(1))
+
+
+def test_plan_a_drawing_report_what_cannot_be_drawn_and_refuse_what_is_far_out_of_reach():
+    from softarm_core.shapes import shape_path
+    from softarm_learner.draw import aligned_path, drawn_error_mm, plan_drawing
+
+    model = linear_arm(2)
+    inverse = ModelInverse(model, ActionSpace.for_drawing(SINGLE_MODULE, 2), SINGLE_MODULE, starts=4)
+    points, stamps = shape_path("figure-eight", 0.02, samples=40, centre=(0.0, 0.0, 0.2))
+    plan = plan_drawing(points, stamps, inverse, tolerance_mm=0.5)
+    assert plan.reachable and plan.reasons == () and plan.error_mm < 0.01
+    assert plan.asked_path.shape == plan.predicted_path.shape == (64, 3)
+    assert np.allclose(plan.asked_path.mean(axis=0), [0.0, 0.0, 0.2])
+    assert np.sqrt(np.mean(np.sum((plan.asked_path - plan.predicted_path) ** 2, axis=1))) < 1e-5
+    assert drawn_error_mm(plan.target, plan.solution.features) == pytest.approx(plan.error_mm, abs=1e-6)
+    assert any("K = 2" in line for line in plan.summary())
+    # A lemniscate leaves harmonics above K: drawn as closely as possible, and said so.
+    lem = plan_drawing(*shape_path("lemniscate", 0.03, samples=64), inverse, tolerance_mm=0.5)
+    assert not lem.reachable and any("harmonics above 2" in r for r in lem.reasons)
+    assert aligned_path(lem.target, lem.solution.features).shape == (64, 3)
+    with pytest.raises(ValueError, match="beyond the workspace"):
+        plan_drawing(*shape_path("circle", 2.0), inverse)
+    with pytest.raises(ValueError, match="not one period"):
+        plan_drawing(points[:25], stamps[:25], inverse)
