@@ -33,6 +33,7 @@ from softarm_core.atomic import orphans
 # the CPG's last command describe a window the CPG did not drive.
 ARM_FOLLOWS_S = 0.1
 STILL_TAIL_S = 0.1
+STILL_ARM_ERROR = 2.0
 MEASURED = re.compile(r"trial measured: features stamped (\S+) s")
 NAMED_FAILURE = re.compile(r"\b(still|stale): |cpg_node")
 
@@ -151,10 +152,12 @@ def _cpg_kill_round(
     last_command_s = attacker.last_command_ns() / 1e9  # the CPG is dead: no newer command comes
     stamps = [float(x) for x in MEASURED.findall(managed(rig, "learner_node").output()[log_mark:])]
     late = [x for x in stamps if x > last_command_s + ARM_FOLLOWS_S + STILL_TAIL_S]
-    t.bogus = (t.bogus or 0) + len(late)
     stats["late_stamps"].append([round(x - last_command_s, 3) for x in late])
     errors = [float(p["error"]) for p in attacker.progress_since(progress_mark) if p.get("error") not in (None, "nan")]
     stats["max_iteration_error"].append(round(max(errors, default=float("nan")), 4))
+    # The other witness: a still arm's error is ~4, a driven one's a few hundredths.
+    still_errors = len({e for e in errors if e > STILL_ARM_ERROR})
+    t.bogus = (t.bogus or 0) + max(len(late), still_errors)
     if state != "answered":
         t.unanswered(f"learn goal, CPG killed {delay_s:.2f} s into a trial", hung=state == "hung")
     else:
