@@ -7,5 +7,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 bash "$SOFTARM_ROOT/scripts/setup_env.sh"
 softarm_activate
 cd "$SOFTARM_ROOT"
-# No path given: pytest.ini's testpaths (tests/). A path given: just that.
-exec python -m pytest -q "$@"
+# No path given: pytest.ini's testpaths (tests/). A path given: just that. Two workers (each its
+# own ROS_DOMAIN_ID) whole files each, so a module's shared rig stays in one worker;
+# SOFTARM_TEST_WORKERS=0 runs in this process (pdb, -s), a later -n overrides it.
+exec python -m pytest -q -n "${SOFTARM_TEST_WORKERS:-2}" --dist loadfile "$@"

@@ -10,8 +10,10 @@ imported only by these fixtures so that pure-library tests need no ROS environme
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
+import shutil
 import subprocess
 import uuid
 from collections.abc import Callable, Iterator
@@ -136,7 +138,17 @@ def trained(tmp_path_factory: pytest.TempPathFactory, install_dir: Path, _ros_en
     it (a test that changes a policy writes a copy)."""
     from graph_support import run_experiment
 
-    return run_experiment(install_dir, _ros_env_session, tmp_path_factory.mktemp("experiment"), "--epochs", "2")
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return run_experiment(install_dir, _ros_env_session, tmp_path_factory.mktemp("experiment"), "--epochs", "2")
+    # Under pytest-xdist: the first worker to get here runs it, into the session's shared temp dir.
+    shared = tmp_path_factory.getbasetemp().parent / "experiment"
+    with open(shared.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (shared / "done").exists():
+            shutil.rmtree(shared, ignore_errors=True)  # a worker that died half way
+            run_experiment(install_dir, _ros_env_session, shared, "--epochs", "2")
+            (shared / "done").touch()
+    return shared
 
 
 @pytest.fixture(scope="session")

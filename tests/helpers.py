@@ -30,16 +30,25 @@ def dds_isolation_env(pid: int | None = None) -> dict[str, str]:
     """Env vars that keep this test session's DDS traffic to itself.
 
     Localhost-only discovery plus a domain id in 1..101 derived from the pid, so parallel
-    sessions on one machine (other developers, CI) don't see each other's nodes.
+    sessions on one machine (other developers, CI) don't see each other's nodes; the workers
+    of one pytest-xdist session get consecutive ids (one domain each, never the same).
     SOFTARM_TEST_ROS_DOMAIN_ID overrides the id (e.g. to watch a test with ``ros2 topic``).
     """
     override = os.environ.get("SOFTARM_TEST_ROS_DOMAIN_ID")
-    domain_id = int(override) if override else 1 + (os.getpid() if pid is None else pid) % 101
+    domain_id = int(override) if override else _session_domain(pid)
     return {
         "ROS_DOMAIN_ID": str(domain_id),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
         "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
     }
+
+
+def _session_domain(pid: int | None) -> int:
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if pid is None and worker and count:  # the controller's pid is the session's
+        n = int(count)
+        return 1 + (os.getppid() % (101 // n)) * n + int(worker.removeprefix("gw")) % n
+    return 1 + (os.getpid() if pid is None else pid) % 101
 
 
 # Variables that would widen discovery again (ROS_LOCALHOST_ONLY is deprecated in Jazzy and

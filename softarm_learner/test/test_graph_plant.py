@@ -48,7 +48,8 @@ class FakeGraph:
         self.feature_lag_ns = 0  # features stamped this long before now (an estimator that stopped)
         self.joint_states = True
         self.joint_lag_ns = 0  # joint_states delivered this much sim time late (a busy executor)
-        self.joint_gaps: tuple[int, int] | None = None  # (every, for) ns: joint_states dropped (a stalled one)
+        # From this sim time on, one joint_states sample in 500 ms gets through (a stalled executor).
+        self.joint_sparse_after: int | None = None
         self._joint_queue: list[tuple[int, list[float]]] = []
         self.subscribers = 1
         self.now = 1_000_000_000
@@ -85,7 +86,8 @@ class FakeGraph:
             t = self.now / 1e9
             swing = self._amplitudes * np.sin(2 * math.pi * t + np.array([0.0, 2.1, 4.2])) if self.moving else 0 * t
             by_name = dict(zip(("tendon_1", "tendon_2", "tendon_3"), np.broadcast_to(swing, (3,))))
-            dropped = self.joint_gaps is not None and self.now % self.joint_gaps[0] < self.joint_gaps[1]
+            sparse = self.joint_sparse_after is not None and self.now >= self.joint_sparse_after
+            dropped = sparse and self.now % (500 * MS) != 0
             if (self.joint_states or self.now < 1_100 * MS) and not dropped:
                 self._joint_queue.append((self.now, [by_name.get(n, 9.9) for n in self.joint_names]))
             while self._joint_queue and self._joint_queue[0][0] <= self.now - self.joint_lag_ns:
@@ -162,10 +164,13 @@ def test_a_trial_without_a_measurement_fails_and_says_why(fault: str, message: s
         moving=not fault.startswith("still arm"),
         settledness=0.3 if fault == "unsettled" else 1.0,
     )
-    # 0.9 s of every period dropped, or 1 s of every 3 s: the last features before the timeout (~4.5 s)
-    # cannot tell, earlier ones showed the still arm.
+    # Sparse joint_states from the start, or from 2.5 s on (the sim clock starts at 1 s): windows
+    # stamped up to 2.5 s showed the still arm, later ones cannot tell. The wait is longer so that a
+    # loaded machine's slower fake clock gets past 2.5 s too.
+    timeout_s = 0.7
     if "samples dropped" in fault:
-        graph.joint_gaps = (1_000 * MS, 900 * MS) if fault == "samples dropped" else (3_000 * MS, 1_000 * MS)
+        graph.joint_sparse_after = 0 if fault == "samples dropped" else 2_500 * MS
+        timeout_s = 2.0
     graph.subscribers = 0 if fault == "no subscriber" else 1
     graph.features = fault != "no estimator"
     graph.feature_lag_ns = 60_000 * MS if fault == "stale features" else 0
@@ -173,7 +178,7 @@ def test_a_trial_without_a_measurement_fails_and_says_why(fault: str, message: s
     graph.restart_at = graph.now + 300 * MS if fault == "CPG restarted" else None
     try:
         with pytest.raises(MeasurementFailed) as failed:
-            graph.plant.measure(ACTION, settings(settle_s=0.2, timeout_s=0.7), no_abort)
+            graph.plant.measure(ACTION, settings(settle_s=0.2, timeout_s=timeout_s), no_abort)
     finally:
         graph.stop()
     assert message in str(failed.value), str(failed.value)
