@@ -15,11 +15,13 @@ setup(
     zip_safe=True,
     maintainer="softarm developers",
     maintainer_email="softarm-dev@example.com",
-    description="The paper's batch experiment: learners trained and evaluated in-process on the simulated arm.",
+    description="The paper's batch experiment (learners trained and evaluated in-process on the simulated arm) "
+    "and sweeps of it over seeds, methods and arms.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "softarm-experiment = softarm_experiment.cli:main",
+            "softarm-sweep = softarm_experiment.sweep_cli:main",
         ],
     },
 )

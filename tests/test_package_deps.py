@@ -35,6 +35,7 @@ THIRD_PARTY = {
     "dynamixel_sdk": "dynamixel_sdk",  # a ROS package (ROBOTIS-GIT/DynamixelSDK), also on PyPI
     "rosbags": "python3-rosbags-pip",  # PyPI only: rosdep installs it with pip
     "mujoco": "python3-mujoco-pip",  # PyPI only (the twin): rosdep installs it with pip
+    "ray": "python3-ray-pip",  # PyPI only (softarm-sweep --ray-address): rosdep installs it with pip
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
 }
