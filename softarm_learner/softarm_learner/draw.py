@@ -59,7 +59,7 @@ def plan_drawing(
     """Check a trajectory and solve for it (ValueError: refused, the message says why)."""
     if not (math.isfinite(tolerance_mm) and tolerance_mm > 0.0):
         raise ValueError(f"the tolerance must be > 0 mm, got {tolerance_mm!r}")
-    path = periodic_path_features(points, stamps, inverse.harmonics, frequency_range_hz)
+    path = periodic_path_features(points, stamps, int(inverse.feature_harmonics or 1), frequency_range_hz)
     check_reach(path, inverse)
     sol = inverse.solve(path.features)
     error_mm = 1e3 * math.hypot(sol.rms_m, path.unmodelled_rms_m)

@@ -9,6 +9,8 @@ Broyden/LM steps on the measured residual, starting from the model's Jacobian at
 
 The model is injected (:data:`~softarm_learner.path_residual.Model`, a callable actions → features,
 e.g. ``softarm_sim.plant.ExactPlant(..., harmonics=K).measure``): the learner imports no simulator.
+With ``feature_harmonics`` K' > K the model's features and the targets carry K' harmonics, so the
+arm's own harmonics above K (and the target's) count in the fit, as they do in the error.
 Its reward is −(RMS path error in mm), for every K.
 """
 
@@ -108,6 +110,7 @@ class ModelInverse(Learner):
     iterations: int = DEFAULT_ITERATIONS
     seed: int = 0
     metadata: dict = field(default_factory=dict)
+    feature_harmonics: int | None = None  # K' >= K of the model's features and targets (default K)
 
     def __post_init__(self) -> None:
         if not self.actions.fits(self.layout):
@@ -115,6 +118,10 @@ class ModelInverse(Learner):
         if int(self.starts) < 1 or int(self.iterations) < 1:
             raise ValueError(f"starts and iterations must be >= 1, got {self.starts} and {self.iterations}")
         self.harmonics = self.actions.harmonics
+        if self.feature_harmonics is None:
+            self.feature_harmonics = self.harmonics
+        if self.feature_harmonics < self.harmonics:
+            raise ValueError(f"feature_harmonics {self.feature_harmonics} < the action's {self.harmonics} harmonics")
         self.coordinates = coordinates_for(self.actions)
 
     @cached_property
@@ -133,7 +140,7 @@ class ModelInverse(Learner):
         """Per axis the largest Σ_k |C_k,a| (m) on the sampled workspace: how far the tip swings."""
         w = self._workspace
         swing = w[:, :3].copy()
-        for k in range(2, self.harmonics + 1):
+        for k in range(2, int(self.feature_harmonics or 1) + 1):
             swing += w[:, 5 + 6 * (k - 2) : 8 + 6 * (k - 2)]
         return swing.max(axis=0)
 
@@ -150,8 +157,10 @@ class ModelInverse(Learner):
     def solve(self, target: np.ndarray) -> Solution:
         """The zero-shot action for one target's features (6K − 1,)."""
         residual = PathResidual(target)
-        if residual.harmonics != self.harmonics:
-            raise ValueError(f"the target has {residual.harmonics} harmonics, the inverse draws {self.harmonics}")
+        if residual.harmonics != self.feature_harmonics:
+            raise ValueError(
+                f"the target has {residual.harmonics} harmonics, the inverse compares {self.feature_harmonics}"
+            )
         best = None
         for start in self._starts():
             result = _lm(self.model, self.coordinates, residual, start, int(self.iterations))
@@ -190,7 +199,7 @@ class ModelInverse(Learner):
     def knows(self, targets: np.ndarray, tolerance: float = 0.1) -> np.ndarray:
         """Every finite target of the right size: the model answers anywhere (how well, solve says)."""
         t = np.asarray(targets, dtype=float)
-        return (t.shape[-1] == feature_count(self.harmonics)) & np.all(np.isfinite(t), axis=-1)
+        return (t.shape[-1] == feature_count(int(self.feature_harmonics or 1))) & np.all(np.isfinite(t), axis=-1)
 
     def reward(self, target: np.ndarray, achieved: np.ndarray) -> np.ndarray:
         """−(RMS path error, mm) at the best time shift."""
@@ -220,6 +229,7 @@ class ModelInverse(Learner):
                 "version": VERSION,
                 "layout": self.layout.to_dict(),
                 "harmonics": self.harmonics,
+                "feature_harmonics": self.feature_harmonics,
                 "action_space": {"low": list(self.actions.low), "high": list(self.actions.high)},
                 "starts": int(self.starts),
                 "iterations": int(self.iterations),
@@ -249,6 +259,7 @@ class ModelInverse(Learner):
                 int(header["iterations"]),
                 int(header["seed"]),
                 dict(header.get("metadata", {})),
+                header.get("feature_harmonics"),
             )
         except OSError as exc:
             raise ModelInverseError(f"cannot read {path}: {exc}") from exc

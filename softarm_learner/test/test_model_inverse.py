@@ -146,3 +146,22 @@ def test_plan_a_drawing_report_what_cannot_be_drawn_and_refuse_what_is_far_out_o
         plan_drawing(*shape_path("circle", 2.0), inverse)
     with pytest.raises(ValueError, match="not one period"):
         plan_drawing(points[:25], stamps[:25], inverse)
+
+
+def test_the_fit_can_compare_more_harmonics_than_the_action_has():
+    layout3 = ActionLayout(3, 2)
+
+    def model(actions: np.ndarray) -> np.ndarray:  # K = 2 actions, K' = 3 features
+        tip = harmonic_steady_outputs(actions, T, CPGConfig(), layout3) @ MIX.T
+        tip[..., 2] += 2.0 * (tip[..., 0] ** 2 + tip[..., 1] ** 2)
+        return harmonic_features(tip, SAMPLES, 3)
+
+    box = ActionSpace.for_drawing(SINGLE_MODULE, 2)
+    inverse = ModelInverse(model, box, SINGLE_MODULE, starts=3, feature_harmonics=3)
+    truth = np.array([0.012, 0.006, 0.015, 2.0, -2.5, 0.004, 0.0, 0.003, 0.5, 0.0, -2.0])
+    target = model(truth[None])[0]
+    assert target.shape == (17,) and inverse.solve(target).rms_m < 1e-6
+    with pytest.raises(ValueError, match="compares 3"):
+        inverse.solve(target[:11])
+    with pytest.raises(ValueError, match="feature_harmonics 1 <"):
+        ModelInverse(model, box, SINGLE_MODULE, feature_harmonics=1)

@@ -36,11 +36,17 @@ class ExactPlant:
     SAMPLES = 32
 
     def __init__(
-        self, cpg: CPGConfig, arm: ArmLayout | ModuleGeometry, fidelity: Fidelity = KINEMATIC, harmonics: int = 1
+        self,
+        cpg: CPGConfig,
+        arm: ArmLayout | ModuleGeometry,
+        fidelity: Fidelity = KINEMATIC,
+        harmonics: int = 1,
+        feature_harmonics: int | None = None,
     ) -> None:
+        """``harmonics`` K of the action; ``feature_harmonics`` K' >= K of the features (default K)."""
         self.cpg, self.layout, self.fidelity = cpg, as_layout(arm), fidelity
-        self._steady = SteadyState(cpg, self.layout, fidelity, samples=self.SAMPLES, harmonics=harmonics)
-        self.harmonics = self._steady.harmonics
+        self._steady = SteadyState(cpg, self.layout, fidelity, self.SAMPLES, harmonics, feature_harmonics)
+        self.harmonics, self.feature_harmonics = self._steady.harmonics, self._steady.feature_harmonics
         self.action_layout = ActionLayout.for_arm(self.layout, self.harmonics)
 
     def measure(self, actions: np.ndarray) -> np.ndarray:
@@ -75,13 +81,20 @@ class CalibratedExactPlant(ExactPlant):
     the tracker rotation (the translation does not change the features). An ExactPlant, so the
     experiment measures it in vectorised batches."""
 
-    def __init__(self, cpg: CPGConfig, model: SimModel, fidelity: Fidelity = KINEMATIC, harmonics: int = 1) -> None:
+    def __init__(
+        self,
+        cpg: CPGConfig,
+        model: SimModel,
+        fidelity: Fidelity = KINEMATIC,
+        harmonics: int = 1,
+        feature_harmonics: int | None = None,
+    ) -> None:
         fidelity = model.fidelity(fidelity)
-        super().__init__(cpg, model.layout, fidelity, harmonics)
+        super().__init__(cpg, model.layout, fidelity, harmonics, feature_harmonics)
         self.model = model
         # K = 1: the tendons need no layout (and are computed as they always were).
         tendon_arm = None if self.harmonics == 1 else self.layout
-        self._tendons = SteadyState(cpg, tendon_arm, fidelity, samples=self.SAMPLES, harmonics=self.harmonics)
+        self._tendons = SteadyState(cpg, tendon_arm, fidelity, self.SAMPLES, self.harmonics, self.feature_harmonics)
         self._kinematics = kinematics(as_layout(model.layout))
         self._basis = fundamental_basis(self.SAMPLES, self.SAMPLES)
 
@@ -91,10 +104,12 @@ class CalibratedExactPlant(ExactPlant):
         return self.model.calibration.to_tracker(self._kinematics.tip_position(x))
 
     def measure(self, actions: np.ndarray) -> np.ndarray:
-        if self.harmonics > 1:
-            return sampled_harmonic_features(self.tip(actions), self._basis, self._tendons.upper)
-        self.layout.check_action(actions)
-        return sampled_features(self.tip(actions), self._basis)
+        if self.harmonics == 1:
+            self.layout.check_action(actions)  # (K > 1: the tendons check the K-harmonic layout)
+        tip = self.tip(actions)
+        if self.feature_harmonics > 1:
+            return sampled_harmonic_features(tip, self._basis, self._tendons.upper)
+        return sampled_features(tip, self._basis)
 
     def measure_one(self, action: np.ndarray) -> np.ndarray:
         if self.harmonics > 1:

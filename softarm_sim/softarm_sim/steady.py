@@ -11,7 +11,8 @@ action's own arithmetic; the module functions build one per call.
 
 With K harmonics (softarm_core.cpg_action) each tendon is Σ_k Ak,i + Σ_k Ak,i·cos(k(ωt + ψi) + χk,i)
 and the lag acts on each harmonic with its own H(kω); the tip is reduced to K-harmonic features
-(softarm_core.harmonics). K = 1 runs exactly the code above.
+(softarm_core.harmonics), or to ``feature_harmonics`` K' >= K of them (the arm's own harmonics
+above K, which a drawing is judged on too). K = K' = 1 runs exactly the code above.
 """
 
 from __future__ import annotations
@@ -43,10 +44,16 @@ class SteadyState:
         fidelity: Fidelity = KINEMATIC,
         samples: int = DEFAULT_SAMPLES,
         harmonics: int = 1,
+        feature_harmonics: int | None = None,
     ) -> None:
         self.config, self.fidelity, self.samples = config, fidelity, int(samples)
         self.layout = as_layout(arm) if arm is not None else None
         self.harmonics = check_harmonics(harmonics)
+        self.feature_harmonics = check_harmonics(self.harmonics if feature_harmonics is None else feature_harmonics)
+        if self.feature_harmonics < self.harmonics:
+            raise ValueError(f"feature_harmonics {self.feature_harmonics} < the action's {self.harmonics} harmonics")
+        if self.feature_harmonics > 1:
+            self.upper = upper_basis(self.samples, self.samples, self.feature_harmonics)
         t = np.arange(self.samples) / (self.samples * config.frequency_hz)
         h = fidelity.lag_response(config.omega)
         # The lag delays the fundamental by arg(H)/ω and scales it by |H|.
@@ -79,7 +86,6 @@ class SteadyState:
             phases.append((abs(h), phase[:, None]))
         self._harmonic_phases = phases
         self._harmonic_terms = np.column_stack(columns)
-        self.upper = upper_basis(self.samples, self.samples, self.harmonics)
 
     def _check(self, actions: np.ndarray) -> np.ndarray:
         if self.harmonics > 1:
@@ -141,11 +147,11 @@ class SteadyState:
         return self.kinematics.tip_position_of_mix(self._terms @ (coef @ self.kinematics.mix))  # type: ignore[union-attr]  # tips need the layout
 
     def features(self, actions: np.ndarray) -> np.ndarray:
-        """Exact features (Ax, Ay, Az, φYX, φZX): (..., 5); with K harmonics (..., 6K − 1)."""
+        """Exact features (Ax, Ay, Az, φYX, φZX): (..., 5); with K' feature harmonics (..., 6K' − 1)."""
         return self.features_unchecked(self._check(actions))
 
     def features_unchecked(self, a: np.ndarray) -> np.ndarray:
-        if self.harmonics > 1:
+        if self.feature_harmonics > 1:
             return sampled_harmonic_features(self.tip_unchecked(a), self.basis, self.upper)
         return sampled_features(self.tip_unchecked(a), self.basis)
 
@@ -176,7 +182,8 @@ def steady_features(
     fidelity: Fidelity = KINEMATIC,
     samples: int = DEFAULT_SAMPLES,
     harmonics: int = 1,
+    feature_harmonics: int | None = None,
 ) -> np.ndarray:
     """Exact features (Ax, Ay, Az, φYX, φZX) of actions (..., 2n − 1) → (..., 5), vectorised;
-    with K harmonics actions (..., 2nK − 1) → features (..., 6K − 1)."""
-    return SteadyState(config, arm, fidelity, samples, harmonics).features(actions)
+    with K harmonics actions (..., 2nK − 1) → features (..., 6K' − 1), K' = feature_harmonics or K."""
+    return SteadyState(config, arm, fidelity, samples, harmonics, feature_harmonics).features(actions)

@@ -79,3 +79,19 @@ def test_plants_and_module_functions_take_harmonics() -> None:
     assert np.allclose(
         mismatched.measure_one(np.concatenate([BASE, np.zeros(6)]))[:5], k1.measure_one(BASE), atol=1e-15
     )
+
+
+def test_features_can_carry_more_harmonics_than_the_action() -> None:
+    cfg, layout = CPGConfig(), ArmLayout.uniform(1)
+    plant = ExactPlant(cfg, layout, harmonics=2, feature_harmonics=4)
+    f = plant.measure_one(ACTION_2)
+    assert f.shape == (23,) and np.allclose(
+        f[:11], ExactPlant(cfg, layout, harmonics=2).measure_one(ACTION_2), atol=1e-15
+    )
+    assert f[17] > 0.0  # the PCC map adds a 4th harmonic of its own
+    k1 = ExactPlant(cfg, layout, feature_harmonics=3)
+    assert np.array_equal(k1.measure_one(BASE)[:5], ExactPlant(cfg, layout).measure_one(BASE))
+    model = SimModel(layout, ArmCalibration((1.0, 0.9, 1.0), (0.0, 0.0, 0.0)))
+    assert CalibratedExactPlant(cfg, model, harmonics=2, feature_harmonics=3).measure_one(ACTION_2).shape == (17,)
+    with pytest.raises(ValueError, match="feature_harmonics 1 <"):
+        SteadyState(cfg, layout, harmonics=2, feature_harmonics=1)
