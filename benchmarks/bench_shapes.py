@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Drawing named shapes with K = 2 harmonics: zero-shot error in millimetres on the nominal PCC arm,
-beside the K = 1 baseline (the ellipse fitted to each curve), then Broyden refinement trials on the
-mismatched PCC arm of bench_transfer.
+beside the K = 1 baseline (the ellipse fitted to each curve) and the two-module PCC arm, then
+Broyden refinement trials on the mismatched PCC arm of bench_transfer.
 
 Every shape is one period of 128 samples (softarm_core.shapes) at 1 Hz. Its K-harmonic features
-come from softarm_core.trajectory, the action from the model-based inverse on the nominal PCC model
-(softarm_learner.model_inverse, no arm trials), in the drawing box (ActionSpace.for_drawing). The
+come from softarm_core.trajectory, the action from the model-based inverse on the arm's PCC model
+(softarm_learner.model_inverse, no arm trials), in the drawing box (ActionSpace.for_drawing); the
+fit compares K + 2 harmonics of shape and model, so the arm's own harmonics above K count. The
 error is the RMS distance of the centred paths at the best time shift over one period
 (softarm_core.harmonics.path_rms_error): the shape's own samples against the arm's steady tip path
 (closed form, 64 samples), so harmonics above K on either side count.
@@ -48,6 +49,7 @@ from softarm_sim.steady import SteadyState
 
 SAMPLES = 128
 MAX_K = 5  # a shape that needs more harmonics is tried with K = 3..MAX_K
+EXTRA = 2  # the fit and the episode compare K + EXTRA harmonics of target and arm
 LAYOUT = ArmLayout.uniform(1)
 # (name, size mm, roll, pitch, yaw deg, aspect or None): 20 in --quick, all of them otherwise
 QUICK_SHAPES: list[tuple[str, float, float, float, float, float | None]] = [
@@ -92,19 +94,26 @@ def shape_label(shape: tuple) -> str:
 
 
 class Arm:
-    """One closed-form arm drawing K harmonics: features of actions, and the tip path of one."""
+    """One closed-form arm drawing K harmonics: K + EXTRA-harmonic features of actions (the arm's
+    own harmonics above K count in the fit as in the error), and the tip path of one action."""
 
-    def __init__(self, harmonics: int, mismatched: bool = False) -> None:
-        cpg = CPGConfig()
+    def __init__(self, harmonics: int, layout: ArmLayout = LAYOUT, mismatched: bool = False) -> None:
+        cpg, k = CPGConfig(), harmonics
+        self.layout = layout
         if mismatched:
-            self.plant: ExactPlant = CalibratedExactPlant(cpg, MISMATCHED, harmonics=harmonics)
+            self.plant: ExactPlant = CalibratedExactPlant(cpg, MISMATCHED, harmonics=k, feature_harmonics=k + EXTRA)
             self._tip = self.plant.tip  # type: ignore[attr-defined]
         else:
-            self.plant = ExactPlant(cpg, LAYOUT, harmonics=harmonics)
-            self._tip = SteadyState(cpg, LAYOUT, samples=64, harmonics=harmonics).tip
+            self.plant = ExactPlant(cpg, layout, harmonics=k, feature_harmonics=k + EXTRA)
+            self._tip = SteadyState(cpg, layout, samples=64, harmonics=k).tip
 
     def tip(self, action: np.ndarray) -> np.ndarray:
         return np.asarray(self._tip(action))
+
+    def inverse(self) -> ModelInverse:
+        k = self.plant.harmonics
+        box = ActionSpace.for_drawing(self.layout, k)
+        return ModelInverse(self.plant.measure, box, self.layout, feature_harmonics=k + EXTRA)
 
 
 def why_unreachable(error_mm: float, solver_mm: float, floor_mm: float, at_bounds: tuple[str, ...]) -> str:
@@ -125,15 +134,14 @@ def zero_shot(
     name, size, roll, pitch, yaw, aspect = shape
     points, stamps = shape_path(name, size * 1e-3, SAMPLES, 1.0, (roll, pitch, yaw), aspect)
     row: dict[str, Any] = {"shape": shape_label(shape)}
-    for k in (2, 1):
-        path = periodic_path_features(points, stamps, harmonics=k)
+    for key in inverses:
+        k = int(key[1])
         t0 = time.process_time()
-        sol = inverses[k].solve(path.features)
-        err = 1e3 * path_rms_error(arms[k].tip(sol.action), points)
-        row[f"k{k}"] = {
-            "error_mm": err,
+        sol = inverses[key].solve(periodic_path_features(points, stamps, harmonics=k + EXTRA).features)
+        row[key] = {
+            "error_mm": 1e3 * path_rms_error(arms[key].tip(sol.action), points),
             "solver_mm": 1e3 * sol.rms_m,
-            "floor_mm": 1e3 * path.unmodelled_rms_m,
+            "floor_mm": 1e3 * periodic_path_features(points, stamps, harmonics=k).unmodelled_rms_m,
             "at_bounds": list(sol.at_bounds),
             "cpu_s": time.process_time() - t0,
             "action": [float(v) for v in sol.action],
@@ -143,20 +151,22 @@ def zero_shot(
     if not row["reachable"]:
         row["why"] = why_unreachable(k2["error_mm"], k2["solver_mm"], k2["floor_mm"], tuple(k2["at_bounds"]))
         if k2["floor_mm"] > tolerance_mm:
-            row["more_harmonics"] = more_harmonics(points, stamps, inverses, arms, tolerance_mm)
+            row["more_harmonics"] = more_harmonics(points, stamps, tolerance_mm)
     return row
 
 
-def more_harmonics(
-    points: np.ndarray, stamps: np.ndarray, inverses: dict[int, ModelInverse], arms: dict[int, Arm], tolerance_mm: float
-) -> dict[str, float]:
+MORE: dict[int, tuple[Arm, ModelInverse]] = {}  # K = 3..MAX_K, built when a shape needs them
+
+
+def more_harmonics(points: np.ndarray, stamps: np.ndarray, tolerance_mm: float) -> dict[str, float]:
     """The zero-shot error with K = 3.. MAX_K harmonics, up to the first K that reaches the tolerance."""
     for k in range(3, MAX_K + 1):
-        if k not in inverses:
-            arms[k] = Arm(k)
-            inverses[k] = ModelInverse(arms[k].plant.measure, ActionSpace.for_drawing(LAYOUT, k), LAYOUT)
-        sol = inverses[k].solve(periodic_path_features(points, stamps, harmonics=k).features)
-        err = 1e3 * path_rms_error(arms[k].tip(sol.action), points)
+        if k not in MORE:
+            arm = Arm(k)
+            MORE[k] = (arm, arm.inverse())
+        arm, inverse = MORE[k]
+        sol = inverse.solve(periodic_path_features(points, stamps, harmonics=k + EXTRA).features)
+        err = 1e3 * path_rms_error(arm.tip(sol.action), points)
         if err <= tolerance_mm:
             break
     return {"k": k, "error_mm": err}
@@ -166,7 +176,7 @@ def refine(shape: tuple, inverse: ModelInverse, arm: Arm, budget: int, goal_mm: 
     """Trials of the learn episode on the mismatched arm until the error is <= goal_mm."""
     name, size, roll, pitch, yaw, aspect = shape
     points, stamps = shape_path(name, size * 1e-3, SAMPLES, 1.0, (roll, pitch, yaw), aspect)
-    path = periodic_path_features(points, stamps, harmonics=inverse.harmonics)
+    path = periodic_path_features(points, stamps, harmonics=inverse.harmonics + EXTRA)
     episode = inverse.episode(path.features, LearnSettings())
     rng = np.random.default_rng(0)
     errors: list[float] = []
@@ -192,14 +202,15 @@ def summary(values: list[float]) -> str:
 
 def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
     lines = [
-        "| shape | K=2 zero-shot mm | K=1 baseline mm | above-K floor mm | mismatched: trials to 1 mm | note |",
-        "|---|---|---|---|---|---|",
+        "| shape | K=2 zero-shot mm | K=1 baseline mm | two modules K=2 mm | above-K floor mm "
+        "| mismatched: trials to 1 mm | note |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         mm = r.get("mismatched")
         trials = "—" if mm is None else (str(mm["trials"]) if mm["reached"] else f"not in {args.budget}")
         lines.append(
-            f"| {r['shape']} | {r['k2']['error_mm']:.3f} | {r['k1']['error_mm']:.3f} | "
+            f"| {r['shape']} | {r['k2']['error_mm']:.3f} | {r['k1']['error_mm']:.3f} | {r['k2x2']['error_mm']:.3f} | "
             f"{r['k2']['floor_mm']:.3f} | {trials} | {note(r)} |"
         )
     reach = [r for r in rows if r["reachable"]]
@@ -209,6 +220,7 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         f"unreachable: {len(rows) - len(reach)}",
         f"- K=2 zero-shot mm, reachable shapes: {summary([r['k2']['error_mm'] for r in reach])}",
         f"- K=1 baseline mm, same shapes: {summary([r['k1']['error_mm'] for r in reach])}",
+        f"- two modules K=2 mm, same shapes: {summary([r['k2x2']['error_mm'] for r in reach])}",
     ]
     trials = [r["mismatched"]["trials"] for r in reach if "mismatched" in r]
     if trials:
@@ -233,17 +245,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     shapes = QUICK_SHAPES + ([] if args.quick else MORE_SHAPES)
-    arms = {k: Arm(k) for k in (1, 2)}
-    inverses = {k: ModelInverse(arms[k].plant.measure, ActionSpace.for_drawing(LAYOUT, k), LAYOUT) for k in (1, 2)}
+    arms = {"k2": Arm(2), "k1": Arm(1), "k2x2": Arm(2, ArmLayout.uniform(2))}
+    inverses = {key: arm.inverse() for key, arm in arms.items()}
     mismatched = None if args.no_mismatched else Arm(2, mismatched=True)
     t0 = time.time()
     rows = []
     for shape in shapes:
         row = zero_shot(shape, inverses, arms, args.tolerance_mm)
         if mismatched is not None:
-            row["mismatched"] = refine(shape, inverses[2], mismatched, args.budget, args.goal_mm)
+            row["mismatched"] = refine(shape, inverses["k2"], mismatched, args.budget, args.goal_mm)
         rows.append(row)
-        print(f"{row['shape']:<40} K2 {row['k2']['error_mm']:8.3f} mm  K1 {row['k1']['error_mm']:8.3f} mm", flush=True)
+        print(f"{row['shape']:<40} " + "  ".join(f"{key} {row[key]['error_mm']:7.3f} mm" for key in arms), flush=True)
     table = report(rows, args)
     args.out.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/bench_shapes.py" + (" --quick" if args.quick else "")
