@@ -2,10 +2,11 @@
 (the PCC model, or an identified one), as a :class:`~softarm_learner.learner.Learner`.
 
 It costs no arm trials: for a target it runs Levenberg–Marquardt on the path residual
-(:mod:`softarm_learner.path_residual`, RMS millimetres at the best time shift) over the unit
-action box and the time shift, from a few starts (the box centre, then seeded random points), and
-keeps the best. That is the zero-shot guess. Its learn episode tries it first and then takes
-Broyden/LM steps on the measured residual, starting from the model's Jacobian at the solution.
+(:mod:`softarm_learner.path_residual`, RMS millimetres at the best time shift) over the action, in
+the coordinates of :mod:`softarm_learner.action_coordinates`, and the time shift, from a few starts
+(the box centre, then seeded random points), and keeps the best. That is the zero-shot guess. Its
+learn episode tries it first and then takes Broyden/LM steps on the measured residual, starting
+from the model's Jacobian at the solution.
 
 The model is injected (:data:`~softarm_learner.path_residual.Model`, a callable actions → features,
 e.g. ``softarm_sim.plant.ExactPlant(..., harmonics=K).measure``): the learner imports no simulator.

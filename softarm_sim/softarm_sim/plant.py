@@ -134,9 +134,11 @@ class StreamingPlant:
         timeout_s: float = 30.0,
         reset_estimator: bool = True,
         arm_model: StreamingArm | None = None,
+        harmonics: int = 1,
     ) -> None:
+        """``harmonics``: K of the CPG (its actions); the estimator's features are what it reports."""
         self.layout = as_layout(arm)
-        self.cpg = CPGNetwork(cpg, n_oscillators=self.layout.n_tendons)
+        self.cpg = CPGNetwork(cpg, n_oscillators=self.layout.n_tendons, harmonics=harmonics)
         # Any arm with SimulatedArm's advance(t, command) -> samples (e.g. twin.TwinArm).
         self.arm = arm_model if arm_model is not None else SimulatedArm(self.layout, fidelity, rng)
         self.estimator = estimator(cpg.frequency_hz)
@@ -173,10 +175,11 @@ class StreamingPlant:
             lambda: est.features is not None and est.settledness >= self.threshold, self.timeout_s
         )
         if not settled or est.features is None:
-            return np.full(5, np.nan)
+            return np.full(len(est.features) if est.features is not None else 5, np.nan)
         return np.array(est.features, dtype=float)
 
     def measure(self, actions: np.ndarray) -> np.ndarray:
         a = np.asarray(actions, dtype=float)
         flat = a.reshape(-1, a.shape[-1])
-        return np.stack([self.measure_one(row) for row in flat]).reshape(a.shape[:-1] + (5,))
+        rows = np.stack([self.measure_one(row) for row in flat])
+        return rows.reshape(a.shape[:-1] + rows.shape[-1:])

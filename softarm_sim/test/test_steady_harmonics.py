@@ -95,3 +95,58 @@ def test_features_can_carry_more_harmonics_than_the_action() -> None:
     assert CalibratedExactPlant(cfg, model, harmonics=2, feature_harmonics=3).measure_one(ACTION_2).shape == (17,)
     with pytest.raises(ValueError, match="feature_harmonics 1 <"):
         SteadyState(cfg, layout, harmonics=2, feature_harmonics=1)
+
+
+class _WindowEstimator:
+    """K-harmonic least squares over the last period at the actual stamps (a test stand-in for a
+    K-harmonic streaming estimator): settled once a whole period is in the window."""
+
+    def __init__(self, frequency_hz: float, harmonics: int = 2) -> None:
+        self.period, self.harmonics = 1.0 / frequency_hz, harmonics
+        self.reset()
+
+    def reset(self) -> None:
+        self.t: list[float] = []
+        self.p: list[np.ndarray] = []
+
+    def update(self, t: float, p: np.ndarray) -> None:
+        self.t.append(t)
+        self.p.append(np.asarray(p, dtype=float))
+        while self.t[-1] - self.t[0] > self.period * (1 - 1e-9) - 1e-6:
+            self.t.pop(0)
+            self.p.pop(0)
+
+    @property
+    def settledness(self) -> float:
+        return 1.0 if len(self.t) >= 99 else 0.0
+
+    @property
+    def features(self):
+        if len(self.t) < 99:
+            return None
+        from softarm_core.harmonics import phasors_to_harmonic_features
+        from softarm_core.trajectory import fit_phasors
+
+        tau = np.asarray(self.t) - self.t[0]
+        _, c, _ = fit_phasors(tau, np.asarray(self.p), 2 * np.pi / self.period, self.harmonics)
+        return phasors_to_harmonic_features(c)
+
+
+def test_the_streaming_k_harmonic_cpg_draws_what_the_closed_form_says() -> None:
+    from softarm_sim.fidelity import KINEMATIC
+    from softarm_sim.plant import StreamingPlant
+
+    cfg, layout = CPGConfig(), ArmLayout.uniform(1)
+    plant = StreamingPlant(
+        cfg, layout, KINEMATIC, _WindowEstimator, np.random.default_rng(0), settle_s=4.0, harmonics=2
+    )
+    # ψ off the exact splay (0°, 120°, 240°): from a fresh network's equal phases that splay is
+    # balanced (every coupling sum is 0) and the oscillators would never leave synchrony.
+    action = ACTION_2.copy()
+    action[3:5] = np.deg2rad([110.0, 250.0])
+    streamed = plant.measure_one(action)
+    exact = ExactPlant(cfg, layout, harmonics=2).measure_one(action)
+    assert streamed.shape == (11,)
+    assert np.allclose(streamed[[0, 1, 2, 5, 6, 7]], exact[[0, 1, 2, 5, 6, 7]], atol=2e-6)
+    d = np.angle(np.exp(1j * (streamed[[3, 4, 8, 10]] - exact[[3, 4, 8, 10]])))  # A2h2 is 0: no phase 9
+    assert np.max(np.abs(d)) < 1e-3
