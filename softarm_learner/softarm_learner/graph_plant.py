@@ -35,6 +35,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,6 +53,17 @@ STALE, UNSETTLED = "stale", "unsettled"
 FEATURE_VALUES = 6  # Ax, Ay, Az, φYX, φZX, settledness (then optional labelled extras)
 
 Check = Callable[[], None]  # raises MeasurementAborted to give up the wait
+
+
+class Trial(NamedTuple):
+    """One measured trial: the features and when, on the node clock (ns), the action was first
+    published, confirmed by cpg_node, and measured (the features' stamp). stamp − published is
+    the arm time the trial cost."""
+
+    features: np.ndarray
+    published_ns: int
+    confirmed_ns: int
+    stamp_ns: int
 
 
 @dataclass(frozen=True)
@@ -106,6 +118,7 @@ class GraphPlant:
         self._cpg_applied: dict[str, tuple[float, int]] = {}
         self._cpg_events = 0
         self._cpg_frequency_hz = DEFAULT_CPG_FREQUENCY_HZ
+        self._cpg_cond = threading.Condition()  # an event arrived: a confirmation wakes its wait at once
         self._joints_lock = threading.Lock()
         self._joints: deque[tuple[int, np.ndarray]] = deque(maxlen=JOINT_HISTORY)
         self.joint_names = list(layout.joint_names)
@@ -131,12 +144,14 @@ class GraphPlant:
 
     def on_cpg_event(self, doubles: Iterable[tuple[str, float]]) -> None:
         """One of cpg_node's /parameter_events: its new and changed double parameters."""
-        self._cpg_events += 1
-        for name, value in doubles:
-            if name in self._action_params:
-                self._cpg_applied[name] = (value, self._cpg_events)
-            elif name == "frequency_hz" and value > 0.0:
-                self._cpg_frequency_hz = value
+        with self._cpg_cond:
+            self._cpg_events += 1
+            for name, value in doubles:
+                if name in self._action_params:
+                    self._cpg_applied[name] = (value, self._cpg_events)
+                elif name == "frequency_hz" and value > 0.0:
+                    self._cpg_frequency_hz = value
+            self._cpg_cond.notify_all()
 
     def on_joint_states(self, names: tuple[str, ...], positions: Sequence[float], stamp_ns: int) -> None:
         """One joint_states message (``stamp_ns`` 0: none, node clock instead)."""
@@ -167,16 +182,18 @@ class GraphPlant:
         return amp_ok and phase_ok
 
     # --- trials --------------------------------------------------------------------------------
-    def apply(self, action: np.ndarray, check: Check, deadline: float, timeout: float) -> None:
-        """Publish ``action`` until cpg_node's /parameter_events confirm it. ``check`` raises
-        MeasurementAborted to give up; MeasurementFailed after ``deadline`` (monotonic)."""
+    def apply(self, action: np.ndarray, check: Check, deadline: float, timeout: float) -> int:
+        """Publish ``action`` until cpg_node's /parameter_events confirm it; returns the node-clock
+        time (ns) of the first publication. ``check`` raises MeasurementAborted to give up;
+        MeasurementFailed after ``deadline`` (monotonic)."""
 
         def wait_until(ready: Callable[[], bool], what: str) -> None:
-            while not ready():
-                check()
-                if time.monotonic() > deadline:
-                    raise MeasurementFailed(f"{what} within {timeout:g} s")
-                time.sleep(POLL_S)
+            with self._cpg_cond:
+                while not ready():
+                    check()
+                    if time.monotonic() > deadline:
+                        raise MeasurementFailed(f"{what} within {timeout:g} s")
+                    self._cpg_cond.wait(POLL_S)
 
         # A volatile message published before the CPG's subscription matched would be lost.
         wait_until(lambda: self._subscribers() > 0, f"no subscriber on {self.names.cpg_topic} (is cpg_node running?)")
@@ -184,6 +201,7 @@ class GraphPlant:
         wait_until(lambda: self._now_ns() > 0, "node clock still at 0 (use_sim_time is true: is /clock published?)")
 
         published_after = self._cpg_events  # a confirmation must come after this publication
+        published_ns = self._now_ns()
         self._publish(action)
         last_sent = time.monotonic()
 
@@ -201,15 +219,16 @@ class GraphPlant:
             f"{self.names.cpg_node} did not confirm the action {np.round(action, 5).tolist()} "
             f"(no matching /parameter_events since it was published: is cpg_node running?)",
         )
+        return published_ns
 
     def measure(self, action: np.ndarray, settings: PlantSettings, check: Check) -> np.ndarray:
         """Publish ``action``, then wait for settled features of the motion it makes."""
-        return self.measure_stamped(action, settings, check)[0]
+        return self.trial(action, settings, check).features
 
-    def measure_stamped(self, action: np.ndarray, settings: PlantSettings, check: Check) -> tuple[np.ndarray, int]:
-        """:meth:`measure`, and the features' stamp (ns): the end of the window they describe."""
+    def trial(self, action: np.ndarray, settings: PlantSettings, check: Check) -> Trial:
+        """:meth:`measure`, with its times (the features' stamp is the end of the window they describe)."""
         deadline = time.monotonic() + settings.timeout_s
-        self.apply(action, check, deadline, settings.timeout_s)
+        published_ns = self.apply(action, check, deadline, settings.timeout_s)
         # The dead time starts when the CPG is known to run the action, not when it was sent.
         with self._features_cond:
             seq0 = self._feature_seq
@@ -240,7 +259,7 @@ class GraphPlant:
                 ):
                     motion, verdict = self._motion_problem(action, s.stamp_ns, settings)
                     if verdict is Verdict.OK:
-                        return s.features.copy(), s.stamp_ns
+                        return Trial(s.features.copy(), published_ns, t_pub, s.stamp_ns)
                     pending = s if verdict is Verdict.WAIT else None
                     if verdict is not Verdict.WAIT:
                         seq0 = s.seq  # judge the next sample

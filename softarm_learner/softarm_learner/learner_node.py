@@ -255,12 +255,15 @@ class LearnerNode(Node):
     # --- the graph -----------------------------------------------------------------------------
     def _measure(self, action: np.ndarray, session: TargetSession) -> np.ndarray:
         """One trial of ``session`` through the graph."""
-        features, stamp_ns = self._graph.measure_stamped(
-            action, plant_settings(self._param), lambda: self._server.check(session)
+        trial = self._graph.trial(action, plant_settings(self._param), lambda: self._server.check(session))
+        # Which window counted (what an operator, or a test, compares with when the arm moved), and
+        # the arm time the trial cost.
+        self.get_logger().info(
+            f"trial measured: features stamped {trial.stamp_ns / 1e9:.3f} s, "
+            f"{(trial.stamp_ns - trial.published_ns) / 1e9:.2f} s of arm time "
+            f"({(trial.confirmed_ns - trial.published_ns) / 1e9:.2f} s to cpg_node's confirmation)"
         )
-        # Which window counted: what an operator (or a test) compares with when the arm moved.
-        self.get_logger().info(f"trial measured: features stamped {stamp_ns / 1e9:.3f} s")
-        return features
+        return trial.features
 
     def _on_features(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)
