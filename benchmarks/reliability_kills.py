@@ -151,6 +151,9 @@ def _cpg_kill_round(
     state = answers(rig, attacker, [goal], 2 * timeout)[0]
     last_command_s = attacker.last_command_ns() / 1e9  # the CPG is dead: no newer command comes
     stamps = [float(x) for x in MEASURED.findall(managed(rig, "learner_node").output()[log_mark:])]
+    if not stamps:  # iteration 1 was measured: without its log line the bench sees no iteration at all
+        t.unexplained += 1
+        t.examples.append("no 'trial measured' line in learner_node's log: iterations cannot be checked")
     late = [x for x in stamps if x > last_command_s + ARM_FOLLOWS_S + STILL_TAIL_S]
     stats["late_stamps"].append([round(x - last_command_s, 3) for x in late])
     errors = [float(p["error"]) for p in attacker.progress_since(progress_mark) if p.get("error") not in (None, "nan")]
