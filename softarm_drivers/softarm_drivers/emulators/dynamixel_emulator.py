@@ -3,7 +3,12 @@
 Each servo has a 256-byte control table (Model Number 0, Firmware 6, ID 7, Operating Mode 11,
 Torque Enable 64, Hardware Error Status 70, Goal Position 116, Present Position 132, ...) and
 answers PING, READ, WRITE, SYNC_READ and SYNC_WRITE. With torque on, the present position follows
-the goal, instantly or through a first-order lag (``lag_tau`` s).
+the goal as the servo's own position loop does: a P-loop (a first-order lag, ``lag_tau`` s; 0 =
+instant), no faster than the Velocity Limit (44, 0.229 rpm units; ``max_speed_rps``), and never
+pulling a load that needs more than the Current Limit (38, 2.69 mA units, the XM430 layout;
+``current_limit_a``): ``load_fn()`` gives each servo's load current (A, > 0 resisting motion to
+higher ticks), and a servo whose load reaches the limit stalls in that direction. Present
+Current (126) reports it. Positions are whole ticks (4096 per turn), as the encoder's are.
 
 Bus Watchdog (98): with torque on and a window of 1..127 x 20 ms, a servo that receives no
 instruction packet (addressed to it, broadcast, or a sync read/write naming it) for longer than
@@ -23,7 +28,7 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -35,16 +40,29 @@ EEPROM_END = 64  # addresses below are EEPROM: writable only with torque off
 # Writable ranges (start, end) beyond EEPROM; everything else is read-only.
 RAM_WRITABLE = ((64, 70), (76, 124))
 EEPROM_WRITABLE = ((7, 64),)
+TICKS_PER_REV = 4096
+ADDR_CURRENT_LIMIT = 38  # 2 bytes, EEPROM
+ADDR_VELOCITY_LIMIT = 44  # 4 bytes, EEPROM
+ADDR_PRESENT_CURRENT = 126  # 2 bytes, signed
+CURRENT_UNIT_A = 0.00269
+VELOCITY_UNIT_RPM = 0.229
+LoadFn = Callable[[], Sequence[float]]
 
 
 class Servo:
-    def __init__(self, dxl_id: int, model: int, position: int) -> None:
+    def __init__(
+        self, dxl_id: int, model: int, position: int, max_speed_rps: float = 0.0, current_limit_a: float = 0.0
+    ) -> None:
         self.table = bytearray(256)
         self.table[dp.ADDR_MODEL_NUMBER : dp.ADDR_MODEL_NUMBER + 2] = model.to_bytes(2, "little")
         self.table[dp.ADDR_FIRMWARE_VERSION] = 46
         self.table[dp.ADDR_ID] = dxl_id
         self.table[8] = 1  # Baud Rate code 1 = 57600
         self.table[dp.ADDR_OPERATING_MODE] = 3
+        self.set_i32(ADDR_VELOCITY_LIMIT, round(max_speed_rps * 60.0 / VELOCITY_UNIT_RPM))
+        self.table[ADDR_CURRENT_LIMIT : ADDR_CURRENT_LIMIT + 2] = round(current_limit_a / CURRENT_UNIT_A).to_bytes(
+            2, "little"
+        )
         self.position = float(position)
         self.set_i32(dp.ADDR_GOAL_POSITION, position)
         self.set_i32(dp.ADDR_PRESENT_POSITION, position)
@@ -118,11 +136,32 @@ class Servo:
             self.set_i32(dp.ADDR_GOAL_POSITION, round(self.position))  # stops where it is
             self.watchdog_trips += 1
 
-    def step(self, dt: float, tau: float) -> None:
+    @property
+    def max_speed(self) -> float:
+        """Velocity Limit in ticks/s (0: none)."""
+        return self.i32(ADDR_VELOCITY_LIMIT) * VELOCITY_UNIT_RPM / 60.0 * TICKS_PER_REV
+
+    @property
+    def current_limit(self) -> float:
+        """Current Limit in A (0: none)."""
+        return int.from_bytes(self.table[ADDR_CURRENT_LIMIT : ADDR_CURRENT_LIMIT + 2], "little") * CURRENT_UNIT_A
+
+    def step(self, dt: float, tau: float, load: float = 0.0) -> None:
+        """Advance the position loop by ``dt`` s against a load drawing ``load`` A (> 0 resists +ticks)."""
+        limit = self.current_limit
         if self.torque:
             goal = self.i32(dp.ADDR_GOAL_POSITION)
             k = 1.0 if tau <= 0 else 1.0 - math.exp(-dt / tau)
-            self.position += (goal - self.position) * k
+            move = (goal - self.position) * k
+            if self.max_speed > 0:
+                move = max(-self.max_speed * dt, min(self.max_speed * dt, move))
+            if limit > 0 and abs(load) >= limit and move * load > 0:
+                move = 0.0  # stalled: pulling harder would need more current than the limit
+            self.position += move
+        current = (max(-limit, min(limit, load)) if limit > 0 else load) if self.torque else 0.0
+        self.table[ADDR_PRESENT_CURRENT : ADDR_PRESENT_CURRENT + 2] = round(current / CURRENT_UNIT_A).to_bytes(
+            2, "little", signed=True
+        )
         self.set_i32(dp.ADDR_PRESENT_POSITION, round(self.position))
 
 
@@ -134,10 +173,16 @@ class DynamixelEmulator(PtyDevice):
         initial_positions: Sequence[int] | None = None,
         lag_tau: float = 0.0,
         model: int = XL430_W250,
+        max_speed_rps: float = 0.0,
+        current_limit_a: float = 0.0,
+        load_fn: LoadFn | None = None,
     ) -> None:
         positions = initial_positions if initial_positions is not None else [0] * len(ids)
-        self.servos = {i: Servo(i, model, p) for i, p in zip(ids, positions, strict=True)}
+        self.servos = {
+            i: Servo(i, model, p, max_speed_rps, current_limit_a) for i, p in zip(ids, positions, strict=True)
+        }
         self.lag_tau = lag_tau
+        self.load_fn = load_fn
         self.goal_writes: list[tuple[float, tuple[int, ...]]] = []  # (time, goals) per goal write
         self.writes: list[tuple[float, int, int, bytes, int]] = []  # WRITE: (time, id, addr, data, error)
         self._parser = dp.PacketParser()
@@ -294,11 +339,25 @@ class DynamixelEmulator(PtyDevice):
             )
             del self.goal_writes[:-10000]
 
+    def present_currents(self) -> np.ndarray:
+        """Present Current per servo, A."""
+        with self._lock:
+            return (
+                np.array(
+                    [
+                        int.from_bytes(s.table[ADDR_PRESENT_CURRENT : ADDR_PRESENT_CURRENT + 2], "little", signed=True)
+                        for s in self.servos.values()
+                    ]
+                )
+                * CURRENT_UNIT_A
+            )
+
     def tick(self, now: float) -> None:
         dt, self._last_step = now - self._last_step, now
-        for s in self.servos.values():
+        loads = self.load_fn() if self.load_fn is not None else [0.0] * len(self.servos)
+        for s, load in zip(self.servos.values(), loads, strict=True):
             s.check_watchdog(now)
-            s.step(dt, self.lag_tau)
+            s.step(dt, self.lag_tau, float(load))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -307,8 +366,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ids", type=int, nargs="+", default=[1, 2, 3], help="servo IDs")
     parser.add_argument("--lag", type=float, default=0.0, help="first-order lag of present position, s")
     parser.add_argument("--initial", type=int, nargs="+", help="initial present positions, ticks")
+    parser.add_argument("--max-speed", type=float, default=0.0, help="Velocity Limit, rev/s (0: none)")
+    parser.add_argument("--current-limit", type=float, default=0.0, help="Current Limit, A (0: none)")
     args = parser.parse_args(argv)
-    emu = DynamixelEmulator(args.ids, args.link, args.initial, args.lag).start()
+    emu = DynamixelEmulator(
+        args.ids, args.link, args.initial, args.lag, max_speed_rps=args.max_speed, current_limit_a=args.current_limit
+    ).start()
     return serve_until_stopped(
         emu, ready=f"Dynamixel emulator (IDs {args.ids}) on {emu.link_path} -> {emu.slave_path} (Ctrl-C to stop)"
     )

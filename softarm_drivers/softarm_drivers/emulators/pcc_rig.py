@@ -1,10 +1,16 @@
-"""The emulated rig with the PCC arm model plugged in: a stand-in for the real arm, its three
-Dynamixel servos and the trakSTAR, on two pseudo-terminals that tracker_node and motor_node open
-like real serial ports.
+"""The emulated rig with an arm model plugged in: a stand-in for the real arm, its Dynamixel
+servos and the trakSTAR, on two pseudo-terminals that tracker_node and motor_node open like real
+serial ports.
 
     servo present positions (ticks) --tendon map--> tendon shortening (m)
-        --softarm_sim.pcc.tip_pose--> tip pose in the arm base frame
+        --arm--> tip pose in the arm base frame
         --inverse of tracker_node's static transform--> trakSTAR records
+
+The arm (``--arm``) is the PCC model (``pcc``, softarm_sim.pcc.tip_pose, the default) or the
+MuJoCo twin (``twin``, stepped on the wall clock; its tendon tensions load the servos;
+``--twin-params`` a twin.yaml, default the installed one). The devices have a real rig's quirks
+(quirks.DeviceQuirks: servo P-loop, top speed and current limit; tracker noise, lost records,
+adapter latency), each an option whose default is documented in docs/rig.md; 0 turns one off.
 
 Needs ``softarm_sim`` importable (in the colcon workspace, or the repo's softarm_sim/ on
 PYTHONPATH); softarm_drivers itself does not depend on it.
@@ -30,7 +36,8 @@ import numpy as np
 
 from softarm_core.frames import Transform
 from softarm_drivers.emulators.pty_device import serve_until_stopped
-from softarm_drivers.emulators.rig import EmulatedRig
+from softarm_drivers.emulators.quirks import add_quirk_options, quirks_from_args
+from softarm_drivers.emulators.rig import EmulatedRig, PhysicalArm
 from softarm_drivers.tendon_map import TendonMap
 
 try:
@@ -52,6 +59,7 @@ MOTOR_KEYS = (
     "max_position",
 )
 TRACKER_KEYS = ("transform_translation", "transform_rpy_deg")
+ARMS = ("pcc", "twin")
 
 
 def pcc_tip_fn(
@@ -112,9 +120,10 @@ def build_rig(args: argparse.Namespace) -> EmulatedRig:
     ids = [int(i) for i in motor.get("ids", range(1, layout.n_tendons + 1))]
     if len(ids) != layout.n_tendons:
         raise ValueError(f"{len(ids)} motor ids {ids} for {layout.describe()}: need {layout.n_tendons}")
+    # Where the transmitter really is: what tracker_node's transform must say, or its poses are off.
     base_from_tracker = Transform.from_rpy_degrees(
-        tracker.get("transform_translation", (0.0, 0.0, 0.0)),
-        tracker.get("transform_rpy_deg", (0.0, 0.0, 0.0)),
+        args.transmitter_translation or tracker.get("transform_translation", (0.0, 0.0, 0.0)),
+        args.transmitter_rpy_deg or tracker.get("transform_rpy_deg", (0.0, 0.0, 0.0)),
     )
     return EmulatedRig(
         pcc_tip_fn(layout),
@@ -122,10 +131,29 @@ def build_rig(args: argparse.Namespace) -> EmulatedRig:
         base_from_tracker,
         dynamixel_link=args.dynamixel_link,
         trakstar_link=args.trakstar_link,
-        motor_lag=args.lag,
-        tracker_noise=args.tracker_noise,
+        quirks=quirks_from_args(args),
         ids=ids,
+        arm=physical_arm(args, layout),
     )
+
+
+def physical_arm(args: argparse.Namespace, layout: ArmLayout) -> PhysicalArm | None:
+    """The twin for ``--arm twin`` (None: the PCC model's tip_fn)."""
+    if args.arm == "pcc":
+        if args.twin_params:
+            raise ValueError("--twin-params is for --arm twin")
+        return None
+    from softarm_drivers.emulators.twin_arm import TwinRigArm
+    from softarm_sim.twin_params import load_params
+
+    return TwinRigArm(layout, load_params(args.twin_params or None))
+
+
+def _floats(text: str) -> list[float]:
+    values = [float(v) for v in text.replace(",", " ").split()]
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected 3 numbers, got {text!r}")
+    return values
 
 
 def _ints(text: str) -> list[int]:
@@ -138,10 +166,22 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--dynamixel-link", help="path of the motor bus symlink (motor_node's port); default: a temp path")
     p.add_argument("--trakstar-link", help="path of the tracker symlink (tracker_node's port); default: a temp path")
-    p.add_argument("--lag", type=float, default=0.0, help="servo first-order lag time constant, s (default 0)")
-    p.add_argument("--tracker-noise", type=float, default=0.0, help="tracker white position noise std, m (default 0)")
+    p.add_argument("--arm", choices=ARMS, default="pcc", help="the arm behind the devices: the PCC model or the twin")
+    p.add_argument("--twin-params", help="--arm twin: twin parameter file (default: the installed twin.yaml)")
     p.add_argument("--motor-params", help="motor_node parameter file (motor.yaml): ids and the tendon map")
     p.add_argument("--tracker-params", help="tracker_node parameter file (tracker.yaml): the static transform")
+    p.add_argument(
+        "--transmitter-translation",
+        type=_floats,
+        help="where the transmitter is in the arm base frame, m, 'x,y,z' (overrides --tracker-params; "
+        "tracker_node's transform_translation must say the same)",
+    )
+    p.add_argument(
+        "--transmitter-rpy-deg",
+        type=_floats,
+        help="the transmitter's orientation in the base frame, deg, 'roll,pitch,yaw' (overrides "
+        "--tracker-params; tracker_node's transform_rpy_deg must say the same)",
+    )
     p.add_argument("--ids", type=_ints, help="Dynamixel IDs, e.g. '1,2,3' (overrides --motor-params)")
     p.add_argument("--ticks-per-revolution", type=int, help="encoder ticks per revolution (overrides)")
     p.add_argument("--spool-radius", type=float, help="tendon spool radius, m (overrides)")
@@ -159,6 +199,7 @@ def parser() -> argparse.ArgumentParser:
         "--actuator-radius", type=float, default=geo.actuator_radius, help="actuator distance from the backbone, m"
     )
     p.add_argument("--bias", type=float, default=geo.bias, help="fixed bias shortening of every actuator, m")
+    add_quirk_options(p)
     return p
 
 
@@ -166,13 +207,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         rig = build_rig(args)
-    except (OSError, ValueError, TypeError) as exc:
+    except (OSError, ValueError, TypeError) as exc:  # the twin's parameter file included
         print(f"pcc_rig_emulator: {exc}", file=sys.stderr)
         return 2
     rig.start()
     m = rig.tendon_map
     print(f"motor bus: {rig.dynamixel.link_path}", flush=True)
     print(f"tracker:   {rig.trakstar.link_path}", flush=True)
+    print(f"arm: {args.arm}; quirks: {rig.quirks}", flush=True)
     print(
         f"tendon map: ids {list(rig.dynamixel.servos)}, {m.ticks_per_rev} ticks/rev, spool radius "
         f"{m.spool_radius} m, zero offsets {list(m.zero_offsets)}, directions {list(m.directions)}",

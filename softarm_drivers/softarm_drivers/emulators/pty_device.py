@@ -2,6 +2,10 @@
 
 The emulator owns the master side; the driver opens the slave through a symlink (``link_path``)
 that survives unplugging, just like a udev ``/dev/serial/by-id`` name does for a real adapter.
+
+``latency_s`` delays everything the device sends by that long, as a USB-serial adapter does (an
+FTDI chip holds bytes until its latency timer, 16 ms by default on Linux, runs out): the driver
+sees each byte late, and stamps what it measured late by as much.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import tempfile
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from typing import Any, Self
 
@@ -38,6 +43,8 @@ class PtyDevice:
         self.silent = False  # fault: swallow input, send nothing
         self.bytes_in = 0
         self.bytes_dropped = 0
+        self.latency_s = 0.0  # s, every byte sent reaches the driver this much later
+        self._outbox: deque[tuple[float, bytes]] = deque()  # (release time, bytes) under latency
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._plug()
@@ -87,6 +94,7 @@ class PtyDevice:
                     with contextlib.suppress(OSError):
                         os.close(fd)
             self._master = self._slave = None
+            self._outbox.clear()  # bytes still in the adapter die with it
 
     def replug(self) -> None:
         """The adapter comes back: a new pty behind the same link path."""
@@ -101,9 +109,18 @@ class PtyDevice:
     # ------------------------------------------------------------------ I/O
 
     def write(self, data: bytes) -> int:
-        """Send to the driver; bytes the pty cannot take are lost, as on a real line."""
+        """Send to the driver (``latency_s`` later); bytes the pty cannot take are lost, as on a real line."""
         with self._lock:
             if self._master is None or not data:
+                return 0
+            if self.latency_s > 0:
+                self._outbox.append((time.monotonic() + self.latency_s, bytes(data)))
+                return len(data)
+            return self._send_now(data)
+
+    def _send_now(self, data: bytes) -> int:
+        with self._lock:
+            if self._master is None:
                 return 0
             try:
                 n = os.write(self._master, data)
@@ -117,6 +134,11 @@ class PtyDevice:
     def inject(self, data: bytes) -> None:
         """Fault: raw bytes (garbage) onto the line."""
         self.write(data)
+
+    def _release(self, now: float) -> None:
+        """Send what the adapter has held for ``latency_s``."""
+        while self._outbox and self._outbox[0][0] <= now:
+            self._send_now(self._outbox.popleft()[1])
 
     def on_bytes(self, data: bytes) -> None:  # pragma: no cover - overridden
         pass
@@ -150,6 +172,7 @@ class PtyDevice:
                         self.on_bytes(data)
                 if not self.silent:
                     self.tick(time.monotonic())
+                self._release(time.monotonic())
 
 
 def serve_until_stopped(device: PtyDevice | object, ready: str = "") -> int:

@@ -4,6 +4,11 @@ Answers POINT, STREAM, record-format, CHANGE VALUE (scaling, rate), EXAMINE VALU
 commands (optionally behind an RS232-TO-FBB address prefix) and streams records whose pose comes
 from ``position_fn(t) -> (xyz metres, quaternion wxyz)``, t in seconds since start.
 
+Quirks of the real unit, each off (0) unless asked for: ``noise_std`` (white position noise, m),
+``drop_rate`` (the chance that a streamed record is lost whole: the driver sees one period with
+no record) and the adapter's ``latency_s`` (:class:`PtyDevice`). The measurement rate is the
+one the driver sets with CHANGE VALUE (80 Hz until then, the unit's default).
+
 Fault hooks: inject() garbage, truncate_next(), misalign_next(), ``silent``, unplug()/replug().
 """
 
@@ -13,6 +18,7 @@ import argparse
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -39,10 +45,15 @@ class TrakstarEmulator(PtyDevice):
         address: int = 0,
         noise_std: float = 0.0,
         seed: int = 0,
+        drop_rate: float = 0.0,
+        latency_s: float = 0.0,
     ) -> None:
+        if not 0.0 <= drop_rate < 1.0:
+            raise ValueError(f"drop_rate must be in [0, 1), got {drop_rate}")
         self.position_fn = position_fn
         self.address = address  # 0: standalone, answers unaddressed commands
         self.noise_std = noise_std  # metres, white noise on each position axis
+        self.drop_rate = drop_rate  # chance that a streamed record is lost
         self._rng = np.random.default_rng(seed)
         self.fmt = tp.POSITION_QUATERNION
         self.range_inches = 36
@@ -50,6 +61,9 @@ class TrakstarEmulator(PtyDevice):
         self.hemisphere = "forward"
         self.streaming = False
         self.records_sent = 0
+        self.records_dropped = 0
+        # (measurement time on time.monotonic(), position sent) of the latest records, for tests
+        self.sent: deque[tuple[float, np.ndarray]] = deque(maxlen=2000)
         self.commands: list[bytes] = []  # every complete command received, for tests
         self._pending = bytearray()
         self._t0 = time.monotonic()
@@ -57,6 +71,7 @@ class TrakstarEmulator(PtyDevice):
         self._truncate_next: int | None = None
         self._misalign_next = False
         super().__init__(link_path)
+        self.latency_s = latency_s
 
     # ------------------------------------------------------------------ faults
 
@@ -70,15 +85,24 @@ class TrakstarEmulator(PtyDevice):
 
     # ------------------------------------------------------------------ device
 
-    def record(self, t: float) -> bytes:
-        xyz, q = self.position_fn(t)
-        xyz = np.asarray(xyz, dtype=float)
+    def _measure(self, t: float) -> tuple[np.ndarray, Sequence[float]]:
+        position, q = self.position_fn(t)
+        xyz = np.asarray(position, dtype=float)
         if self.noise_std > 0:
             xyz = xyz + self._rng.normal(0.0, self.noise_std, 3)
+        return xyz, q
+
+    def record(self, t: float) -> bytes:
+        xyz, q = self._measure(t)
         return tp.encode_record(xyz, q, self.fmt, self.range_inches)
 
-    def _send_record(self, now: float) -> None:
-        rec = self.record(now - self._t0)
+    def _send_record(self, now: float, streamed: bool = False) -> None:
+        xyz, q = self._measure(now - self._t0)
+        if streamed and self.drop_rate > 0 and self._rng.random() < self.drop_rate:
+            self.records_dropped += 1
+            return
+        self.sent.append((now, xyz))
+        rec = tp.encode_record(xyz, q, self.fmt, self.range_inches)
         if self._truncate_next is not None:
             rec, self._truncate_next = rec[: self._truncate_next], None
         elif self._misalign_next:
@@ -146,7 +170,7 @@ class TrakstarEmulator(PtyDevice):
 
     def tick(self, now: float) -> None:
         if self.streaming and now >= self._next_record:
-            self._send_record(now)
+            self._send_record(now, streamed=True)
             # Keep the long-run rate exact, but never burst to catch up after a stall.
             self._next_record = max(self._next_record + 1.0 / self.rate_hz, now)
 
@@ -156,8 +180,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--link", help="stable symlink path for the device (default: a temp path)")
     parser.add_argument("--address", type=int, default=0, help="FBB address (0: standalone)")
     parser.add_argument("--noise", type=float, default=0.0, help="position noise std, metres")
+    parser.add_argument("--drop-rate", type=float, default=0.0, help="chance that a streamed record is lost")
+    parser.add_argument("--latency", type=float, default=0.0, help="USB-serial adapter latency, s")
     args = parser.parse_args(argv)
-    emu = TrakstarEmulator(link_path=args.link, address=args.address, noise_std=args.noise).start()
+    emu = TrakstarEmulator(
+        link_path=args.link,
+        address=args.address,
+        noise_std=args.noise,
+        drop_rate=args.drop_rate,
+        latency_s=args.latency,
+    ).start()
     return serve_until_stopped(emu, ready=f"trakSTAR emulator on {emu.link_path} -> {emu.slave_path} (Ctrl-C to stop)")
 
 
