@@ -4,6 +4,7 @@ parallel on a local process pool or a Ray cluster, merged over seeds (docs/usage
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
@@ -13,6 +14,7 @@ from typing import Any
 
 import yaml
 from tqdm import tqdm  # type: ignore[import-untyped]
+from tqdm.contrib.logging import logging_redirect_tqdm  # type: ignore[import-untyped]
 
 from . import sweep_grid
 from .sweep_bench import BENCHMARKS, DEFAULT_BENCHMARKS, axis_choices
@@ -45,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=V1[,V2...]",
-        help="an experiment option (an ExperimentConfig field, e.g. epochs=2,4); several values are an axis",
+        help="an option of the experiment and workspace cells (an ExperimentConfig field, e.g. epochs=2,4); "
+        "several values are an axis",
     )
     g.add_argument("--workspace-arms", help="workspace-collection cells on these arms (e.g. twin)")
     g.add_argument("--plants", help="bench_transfer cells on these plants (with --transfer-methods)")
@@ -73,7 +76,7 @@ def _csv(value: str) -> list[str]:
 
 def grid_data(args: argparse.Namespace) -> dict[str, Any]:
     """The grid file's mapping with the shorthands applied (GridError on a bad file or --set)."""
-    data = sweep_grid.load_grid(args.grid) if args.grid else {"experiment": {}}
+    data = sweep_grid.load_grid(args.grid) if args.grid else {}
     if args.seeds is not None:
         data["seeds"] = args.seeds
     shorthands = {
@@ -83,15 +86,21 @@ def grid_data(args: argparse.Namespace) -> dict[str, Any]:
     }
     for section, keys in shorthands.items():
         given = {k: _csv(v) for k, v in keys.items() if v is not None}
-        if given or (section == "experiment" and args.set):
+        if given:
             data[section] = {**(data.get(section) or {}), **given}
+    if not args.grid and not any(section in data for section in shorthands):
+        data["experiment"] = {}  # without a file: experiment cells, unless a shorthand chose others
     for item in args.set:
         key, eq, values = item.partition("=")
         if not eq or not key:
             raise GridError(f"--set {item!r}: expected KEY=V1[,V2...]")
-        options = data["experiment"].setdefault("options", {})
+        sections = [s for s in ("experiment", "workspace") if s in data]
+        if not sections:
+            raise GridError(f"--set {item!r}: the grid has no experiment or workspace section")
         parsed = [yaml.safe_load(v) for v in _csv(values)]
-        options[key.strip()] = parsed if len(parsed) > 1 else parsed[0]
+        for section in sections:
+            data[section] = data[section] or {}
+            data[section].setdefault("options", {})[key.strip()] = parsed if len(parsed) > 1 else parsed[0]
     if args.quick:
         for section in data:
             if section != "seeds" and isinstance(data[section], dict):
@@ -120,20 +129,22 @@ def run_cells(engine: Engine, todo: list[Cell], args: argparse.Namespace) -> tup
     }
     bar = tqdm(total=len(todo), desc="cells", unit="cell", disable=args.no_progress, dynamic_ncols=True)
     saved, cell_wall, failures = 0, 0.0, []
-    try:
-        for result in engine.run([c.to_dict() for c in todo], context):
-            cell = Cell.from_dict(result["cell"])
-            if result.get("error"):
-                failures.append(f"{cell.group} seed {cell.seed}: {result['error']}")
-                log.error("cell %s (%s, seed %d) failed: %s", cell.id, cell.group, cell.seed, result["error"])
-            else:
-                save(args.out, result)
-                saved += 1
-                cell_wall += result["wall_s"]
-                log.info("cell %s done in %.1f s (%s, seed %d)", cell.id, result["wall_s"], cell.group, cell.seed)
-            bar.update(1)
-    finally:
-        bar.close()
+    # log lines go above the bar instead of through it
+    with logging_redirect_tqdm() if not args.no_progress else contextlib.nullcontext():
+        try:
+            for result in engine.run([c.to_dict() for c in todo], context):
+                cell = Cell.from_dict(result["cell"])
+                if result.get("error"):
+                    failures.append(f"{cell.group} seed {cell.seed}: {result['error']}")
+                    log.error("cell %s (%s, seed %d) failed: %s", cell.id, cell.group, cell.seed, result["error"])
+                else:
+                    save(args.out, result)
+                    saved += 1
+                    cell_wall += result["wall_s"]
+                    log.info("cell %s done in %.1f s (%s, seed %d)", cell.id, result["wall_s"], cell.group, cell.seed)
+                bar.update(1)
+        finally:
+            bar.close()
     return saved, cell_wall, failures
 
 

@@ -68,15 +68,31 @@ class LocalPool:
             proc.join(5.0)
 
 
+# An HTTP/2 client's opening (preface and an empty SETTINGS frame): Ray's GCS is a gRPC server,
+# which answers it with its own SETTINGS frame at once.
+HTTP2_OPENING = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
 def check_answers(address: str, timeout_s: float) -> None:
-    """EngineError unless something accepts a TCP connection at ``host:port`` within the timeout."""
+    """EngineError unless a gRPC server (a Ray cluster's GCS) answers at ``host:port`` within
+    the timeout: nothing listening, a silent port and a non-gRPC server are refused alike."""
     host, _, port = address.removeprefix("ray://").rpartition(":")
     if not host or not port.isdigit():
         raise EngineError(f"--ray-address {address!r} is not host:port (e.g. 127.0.0.1:6379)")
     try:
-        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+        sock = socket.create_connection((host, int(port)), timeout=timeout_s)
     except OSError as exc:
         raise EngineError(f"no Ray cluster answers at {address} ({exc}); start one with `ray start --head`") from exc
+    try:
+        with sock:
+            sock.sendall(HTTP2_OPENING)
+            reply = sock.recv(9)  # a frame header: length (3), type (1), flags (1), stream (4)
+    except TimeoutError as exc:
+        raise EngineError(f"{address} accepts connections but no Ray cluster answered within {timeout_s:g} s") from exc
+    except OSError as exc:
+        raise EngineError(f"{address} accepts connections but then failed ({exc}): no Ray cluster") from exc
+    if len(reply) < 4 or reply[3] != 4:  # not a SETTINGS frame
+        raise EngineError(f"{address} answers, but not as a Ray cluster (no gRPC server there)")
 
 
 class RayCluster:

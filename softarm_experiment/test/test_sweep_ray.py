@@ -16,6 +16,7 @@ import pytest
 
 from softarm_experiment import sweep_cli
 from softarm_experiment.sweep_cells import run_cell
+from softarm_experiment.sweep_engine import check_answers
 from softarm_experiment.sweep_grid import Cell, expand
 
 pytestmark = pytest.mark.unit
@@ -96,18 +97,21 @@ def test_a_ray_address_where_nothing_listens_is_refused_at_once(tmp_path, capsys
     assert not (tmp_path / "out").exists()
 
 
-def test_a_ray_address_that_accepts_but_never_answers_is_refused_after_the_bounded_wait(tmp_path):
+def test_a_ray_address_that_accepts_but_never_answers_is_refused_after_the_bounded_wait(tmp_path, capsys):
     """A port that accepts TCP but is no Ray cluster (ray.init alone would retry for minutes)."""
     grid = tmp_path / "grid.yaml"
     grid.write_text(json.dumps(GRID))
     with socket.socket() as silent:
         silent.bind(("127.0.0.1", 0))
-        silent.listen(8)  # never accepts: connections wait in the backlog
+        silent.listen(8)  # never accepts: connections wait in the backlog, unanswered
         address = f"127.0.0.1:{silent.getsockname()[1]}"
-        cmd = [sys.executable, "-m", "softarm_experiment.sweep_cli", str(grid), "--out", str(tmp_path / "out")]
-        proc = subprocess.run(
-            [*cmd, "--ray-address", address, "--connect-timeout", "2"], capture_output=True, text=True, timeout=120
-        )
-    assert proc.returncode == 2, proc.stderr
-    assert f"{address} accepts connections but no Ray cluster answered within 2 s" in proc.stderr
+        argv = [str(grid), "--out", str(tmp_path / "out"), "--ray-address", address, "--connect-timeout", "1"]
+        with pytest.raises(SystemExit) as exit_:
+            sweep_cli.main(argv)
+    assert exit_.value.code == 2
+    assert f"{address} accepts connections but no Ray cluster answered within 1 s" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_probe_knows_a_ray_cluster(ray_address):
+    check_answers(ray_address, 10.0)  # the cluster's GCS answers the gRPC opening
