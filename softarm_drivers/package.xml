@@ -12,6 +12,7 @@
   <exec_depend>softarm_sim</exec_depend>  <!-- PCC kinematics of the pcc_rig emulator -->
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>  <!-- cpg/trajectory: the command ahead -->
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 
 from helpers import call_service, spin_until
+from softarm_core.command_track import CommandTrack
 from softarm_core.features import wrap_angle
 from softarm_core.layout import ModuleGeometry
 from softarm_cpg.network import ACTION_LABEL, CPGConfig
 from softarm_ros.arrays import labelled_array
 from softarm_ros.stamps import nanoseconds_to_seconds, stamp_to_seconds
-from softarm_sim.command_track import CommandTrack
 from softarm_sim.fidelity import KINEMATIC
 from softarm_sim.pcc import tip_position
 from softarm_sim.steady import steady_features

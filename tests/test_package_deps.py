@@ -47,6 +47,7 @@ ROS = {
     "std_msgs",
     "std_srvs",
     "sensor_msgs",
+    "trajectory_msgs",
     "geometry_msgs",
     "diagnostic_msgs",
     "visualization_msgs",

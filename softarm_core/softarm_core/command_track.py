@@ -1,8 +1,9 @@
-"""The stream of stamped tendon commands, as a continuous signal the simulated arm can follow.
+"""The stream of stamped tendon commands, as a continuous signal an arm (simulated or motors) follows.
 
-Each ``cpg/command`` carries x(s) and dx/dt(s) at its stamp s. Between two commands the signal
-is the cubic Hermite interpolant of both ends (positions and velocities), so the simulated arm
-sees the CPG's smooth output whatever the spacing of the commands: the error is about
+Each ``cpg/command`` carries x(s) and dx/dt(s) at its stamp s; a ``cpg/trajectory`` carries
+several such points ahead of the clock and replaces every point at or after its first one.
+Between two commands the signal is the cubic Hermite interpolant of both ends (positions and
+velocities), so the arm sees the CPG's smooth output whatever the spacing of the commands: the error is about
 A·ω⁴·Δ⁴/384 for a sinusoid of amplitude A sampled every Δ (5e-7 m for 2 cm at 1 Hz and Δ = 50 ms),
 where holding each command would be off by up to A·ω·Δ. Past the newest command the signal
 holds its position (a motor holds its last goal).
@@ -39,6 +40,15 @@ class CommandTrack:
         v = np.zeros_like(x) if velocity is None else np.asarray(velocity, dtype=float)
         self._points.append((stamp, x, v))
 
+    def replace_from(self, stamps: np.ndarray, positions: np.ndarray, velocities: np.ndarray | None) -> None:
+        """A horizon of points (stamps increasing, checked by the caller): every point at or
+        after ``stamps[0]`` is dropped, then these are appended. Without velocities, secants."""
+        pts = self._points
+        while pts and pts[-1][0] >= stamps[0]:
+            pts.pop()
+        for k, stamp in enumerate(stamps):
+            self.add(float(stamp), positions[k], None if velocities is None else velocities[k])
+
     def at(self, t: float) -> np.ndarray | None:
         """The command signal at time t, or None before any command. Evaluation times must not
         decrease between calls: older commands are dropped as they stop mattering."""
@@ -57,4 +67,5 @@ class CommandTrack:
         h10 = u * (1.0 - u) ** 2
         h01 = u * u * (3.0 - 2.0 * u)
         h11 = u * u * (u - 1.0)
-        return h00 * x0 + h10 * h * v0 + h01 * x1 + h11 * h * v1
+        x: np.ndarray = h00 * x0 + h10 * h * v0 + h01 * x1 + h11 * h * v1
+        return x

@@ -7,6 +7,12 @@ from the parameters ``amplitude_j`` / ``phase_j1_deg`` (degrees, for a human wit
 the action in force. The timer runs on the node clock and each tick integrates the node-clock
 time elapsed since the previous one, so with ``use_sim_time`` the CPG follows /clock exactly
 (one tick per sim step) and a late or missed tick costs no phase.
+
+With ``horizon_s`` > 0 it also publishes the command ahead on ``cpg/trajectory`` (see
+lookahead): the points up to now + horizon_s, refilled each half horizon, so a consumer steps
+through them without a round trip per step. A change of the action, the CPG constants or a reset
+is published at once as a cut: a message whose first point is the change's time, which replaces
+every point at or after it.
 """
 
 from __future__ import annotations
@@ -20,10 +26,20 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from softarm_core.layout import ArmLayout
 from softarm_core.phases import MAX_PHASE_DEG, phase_refusal
-from softarm_ros.contract import CPG_COMMAND, CPG_PARAMS, CPG_RESET, TOPIC_QOS, amplitude_params, phase_params
+from softarm_ros.contract import (
+    CPG_COMMAND,
+    CPG_PARAMS,
+    CPG_RESET,
+    CPG_TRAJECTORY,
+    MAX_HORIZON_S,
+    TOPIC_QOS,
+    amplitude_params,
+    phase_params,
+)
 from softarm_ros.node import run_node
 from softarm_ros.params import (
     Param,
@@ -32,8 +48,9 @@ from softarm_ros.params import (
     declare_parameters,
     watch_parameters,
 )
-from softarm_ros.stamps import nanoseconds_to_seconds
+from softarm_ros.stamps import nanoseconds_to_seconds, nanoseconds_to_stamp
 
+from .lookahead import Lookahead, Points
 from .network import CPGConfig, CPGNetwork, validate_actions
 
 CONFIG_PARAMS = ("frequency_hz", "alpha", "coupling")
@@ -79,6 +96,14 @@ PARAMS = [
         "longest clock gap integrated (in sub-steps); a longer jump of the clock integrates only this much, s",
         (0.01, 60.0),
     ),
+    Param(
+        "horizon_s",
+        0.1,
+        "publish the command this far ahead on cpg/trajectory, refilled each half horizon "
+        "(0: cpg/command only, the consumer waits a round trip per step), s",
+        (0.0, MAX_HORIZON_S),
+        read_only=True,
+    ),
 ]
 
 
@@ -99,10 +124,13 @@ class CPGNode(Node):
         self._period = 1.0 / v["rate_hz"]
         self._network = CPGNetwork(self._config(v), self._action(v), self._layout.n_tendons)
         self._last_tick: Time | None = None
+        horizon_ns = round(v["horizon_s"] * 1e9)
+        self._ahead = Lookahead(round(self._period * 1e9), horizon_ns) if horizon_ns > 0 else None
 
         accept_integers_for_doubles(self)
         watch_parameters(self, list(self._values), self._check, self._apply_parameters)
         self._pub = self.create_publisher(JointState, CPG_COMMAND, TOPIC_QOS)
+        self._trajectory_pub = self.create_publisher(JointTrajectory, CPG_TRAJECTORY, TOPIC_QOS)
         self._sub = self.create_subscription(Float64MultiArray, CPG_PARAMS, self._on_params, TOPIC_QOS)
         self._reset_srv = self.create_service(Trigger, CPG_RESET, self._on_reset)
         self._timer = self.create_timer(self._period, self._tick)
@@ -111,8 +139,9 @@ class CPGNode(Node):
             f"{v['rate_hz']:g} Hz on the "
             f"{'sim' if self.get_parameter('use_sim_time').value else 'system'} clock, "
             f"ν={v['frequency_hz']:g} Hz α={v['alpha']:g} w={v['coupling']:g}, "
-            f"action {self._describe(self._network.action)}; publishing {self._pub.topic_name}, "
-            f"listening on {self._sub.topic_name}"
+            f"action {self._describe(self._network.action)}; publishing {self._pub.topic_name}"
+            + (f" and {self._trajectory_pub.topic_name} {v['horizon_s']:g} s ahead" if self._ahead else "")
+            + f", listening on {self._sub.topic_name}"
         )
 
     # -- parameters --------------------------------------------------------------------------
@@ -140,6 +169,8 @@ class CPGNode(Node):
             self._network.config = self._config(self._values)
         if changed.keys() & set(self._action_params):
             self._network.set_action(self._action(self._values))
+        if changed.keys() & {*CONFIG_PARAMS, *self._action_params}:
+            self._cut()
         self.get_logger().info("parameters set: " + ", ".join(f"{n}={self._values[n]:g}" for n in sorted(changed)))
 
     # -- inputs --------------------------------------------------------------------------------
@@ -168,6 +199,7 @@ class CPGNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         # A fresh network: phase-locked, amplitudes rising from zero to the action.
         self._network = CPGNetwork(self._network.config, self._network.action, self._layout.n_tendons)
+        self._cut()
         response.success = True
         response.message = "CPG state reset (amplitudes restart from 0, phases locked)"
         self.get_logger().info(response.message)
@@ -186,6 +218,7 @@ class CPGNode(Node):
                 if dt < 0.0:
                     self.get_logger().warning(f"clock went back {-dt:.3f} s: restarting the tick timing")
                     self._last_tick = now
+                    self._cut()
                 return
             x, dx = self._integrate(dt)
         self._last_tick = now
@@ -195,6 +228,36 @@ class CPGNode(Node):
         msg.position = x.tolist()
         msg.velocity = dx.tolist()
         self._pub.publish(msg)
+        self._publish_ahead(now.nanoseconds)
+
+    # -- the command ahead ---------------------------------------------------------------------
+    def _publish_ahead(self, now_ns: int) -> None:
+        """Refill cpg/trajectory; a lead that fell behind the clock (a starved node, a jump)
+        restarts from the network, which is at now."""
+        if self._ahead is None:
+            return
+        end = self._ahead.end_ns
+        pts = self._ahead.restart(self._network, now_ns) if end is None or end < now_ns else self._ahead.extend(now_ns)
+        if pts is not None:
+            self._trajectory_pub.publish(self._trajectory(pts))
+
+    def _cut(self) -> None:
+        """The network changed at its last tick: the horizon from there on is published again."""
+        if self._ahead is None or self._last_tick is None:
+            return
+        self._trajectory_pub.publish(self._trajectory(self._ahead.restart(self._network, self._last_tick.nanoseconds)))
+
+    def _trajectory(self, pts: Points) -> JointTrajectory:
+        msg = JointTrajectory()
+        start = int(pts.stamps_ns[0])
+        msg.header.stamp = nanoseconds_to_stamp(start)
+        msg.joint_names = self._joint_names
+        for stamp, x, dx in zip(pts.stamps_ns.tolist(), pts.positions.tolist(), pts.velocities.tolist()):
+            point = JointTrajectoryPoint(positions=x, velocities=dx)
+            offset = stamp - start
+            point.time_from_start.sec, point.time_from_start.nanosec = divmod(offset, 1_000_000_000)
+            msg.points.append(point)
+        return msg
 
     def _integrate(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance the network by dt (sub-stepped); return the outputs at the end."""

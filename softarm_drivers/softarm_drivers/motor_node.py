@@ -1,10 +1,15 @@
-"""ROS 2 driver for the tendon motors: ``cpg/command`` in, ``joint_states`` out.
+"""ROS 2 driver for the tendon motors: ``cpg/command`` or ``cpg/trajectory`` in, ``joint_states`` out.
 
 A thin node around :class:`~softarm_drivers.motor_control.MotorController`, which holds the
 control loop and its safety rules (see there). Threading: every bus transaction happens in the
 control timer callback (or in the torque service, which the single-threaded executor serialises
 with it), so the bus has one user. A transaction is bounded by the SDK's packet timeout (tens of
 ms), so the executor is never held longer than one control cycle's set of transactions.
+
+A ``cpg/trajectory`` (the CPG's command ahead) is sampled at each control tick on the node clock
+while it covers the tick; then it is the command, over any cpg/command of the same moment.
+Past its last point only cpg/command moves the goal, and without that the motors hold after
+``command_timeout`` as they do when cpg/command stops.
 """
 
 from __future__ import annotations
@@ -17,12 +22,21 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
+from trajectory_msgs.msg import JointTrajectory
 
 from softarm_core.layout import ArmLayout
 from softarm_drivers import tendon_map as tm
 from softarm_drivers.motor_backend import DynamixelBackend, MotorBackend
 from softarm_drivers.motor_control import MotorController, MotorSettings
-from softarm_ros.contract import CPG_COMMAND, DIAGNOSTICS, JOINT_STATES, MOTOR_ENABLE_TORQUE, TOPIC_QOS
+from softarm_ros.command_input import CommandInput
+from softarm_ros.contract import (
+    CPG_COMMAND,
+    CPG_TRAJECTORY,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    MOTOR_ENABLE_TORQUE,
+    TOPIC_QOS,
+)
 from softarm_ros.diagnostics import diagnostics
 from softarm_ros.joint_state import ordered
 from softarm_ros.node import run_node
@@ -157,10 +171,12 @@ class MotorNode(Node):
         self._pub = self.create_publisher(JointState, JOINT_STATES, TOPIC_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, TOPIC_QOS)
         self._sub = self.create_subscription(JointState, CPG_COMMAND, self._on_command, TOPIC_QOS)
+        self._trajectory = CommandInput(self._names)
+        self._trajectory_sub = self.create_subscription(JointTrajectory, CPG_TRAJECTORY, self._on_trajectory, TOPIC_QOS)
         self._srv = self.create_service(SetBool, MOTOR_ENABLE_TORQUE, self._on_enable_torque)
         accept_integers_for_doubles(self)  # `ros2 param set ... max_speed 1` means 1.0
         watch_parameters(self, LIVE_PARAMS, self._check_live, self._apply_live)
-        self._timer = self.create_timer(settings.period_s, self._controller.control)
+        self._timer = self.create_timer(settings.period_s, self._control)
         self._diag_timer = self.create_timer(v["diagnostic_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"motor_node started: {self._port} @ {v['baud_rate']} baud, IDs {list(v['ids'])}, "
@@ -228,6 +244,25 @@ class MotorNode(Node):
             self._controller.reject()
             return
         self._controller.command(x)
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        refusal = self._trajectory.trajectory(msg, self._now())
+        if refusal:
+            self.get_logger().warning(f"rejecting cpg/trajectory: {refusal}", throttle_duration_sec=2.0)
+            self._controller.reject()
+
+    def _control(self) -> None:
+        """One control cycle, the trajectory's sample at this tick being the command."""
+        now = self._now()
+        end = self._trajectory.trajectory_end
+        if end is not None and now <= end:
+            x = self._trajectory.track.at(now)
+            if x is not None:
+                self._controller.command(x)
+        self._controller.control()
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_enable_torque(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         response.success, response.message = self._controller.set_torque(bool(request.data))

@@ -17,6 +17,8 @@ from softarm_core.layout import ArmLayout
 TRACKER_POSE: Final = "tracker/pose"  # geometry_msgs/PoseStamped: the tip in softarm_base (tracker_node, sim_node)
 JOINT_STATES: Final = "joint_states"  # sensor_msgs/JointState: measured tendons (motor_node, sim_node)
 CPG_COMMAND: Final = "cpg/command"  # sensor_msgs/JointState: commanded tendons (cpg_node)
+CPG_TRAJECTORY: Final = "cpg/trajectory"  # trajectory_msgs/JointTrajectory: the command ahead (cpg_node)
+MAX_HORIZON_S: Final = 1.0  # s: consumers refuse a cpg/trajectory spanning longer (a runaway publisher)
 CPG_PARAMS: Final = "cpg/params"  # std_msgs/Float64MultiArray: the action (learner_node)
 ESTIMATOR_FEATURES: Final = "estimator/features"  # std_msgs/Float64MultiArray (estimator_node)
 ESTIMATOR_FEATURES_NAMED: Final = "estimator/features_named"  # diagnostic_msgs/DiagnosticArray, same values

@@ -4,13 +4,14 @@ With ``fidelity: twin`` the arm is the MuJoCo physics twin (softarm_sim/twin.py,
 ``twin_params``) behind the same interface: the pose comes from its tip site, joint_states from
 its tendon lengths; tracker rate, latency and noise still come from the fidelity parameters.
 
-Subscribes to ``cpg/command`` like motor_node and publishes ``joint_states`` (measured tendons)
+Subscribes to ``cpg/command`` and ``cpg/trajectory`` like motor_node and publishes ``joint_states`` (measured tendons)
 and ``tracker/pose`` (tip pose in ``softarm_base``) like motor_node and tracker_node, with the
 same names, types, frames and QoS, so the graph is the same with or without hardware.
 
 The arm follows the command stream ``command_delay_s`` behind its stamps (a motor latency),
 reconstructed between commands from their positions and velocities (see command_track), so
-what the arm does depends on the commands' stamps only, not on when they happen to arrive.
+what the arm does depends on the commands' stamps only, not on when they happen to arrive. A
+``cpg/trajectory`` (the CPG's command ahead) replaces the points at or after its first one.
 
 Two ways to run time:
 
@@ -20,13 +21,14 @@ Two ways to run time:
   nodes with ``use_sim_time:=true``. It advances its own clock in fixed steps of ``step_s``, at
   most ``time_scale`` times faster than wall time, and stamps everything with sim time.
   Pipelined lock-step (``sync_to_command``): the step t → t + step_s is taken only once the
-  command stream is known up to t + step_s − command_delay_s, i.e. the CPG has answered a
-  /clock at least that recent. The CPG may lag the clock by up to the delay (so no round trip
-  per step is needed: the speed-up is bounded by CPU, not by DDS latency) but never more,
-  however loaded the machine: the poses do not depend on the speed (to ~1e-6 m: a CPG that
-  misses clock messages takes longer sub-stepped ticks, which the reconstruction bridges).
-  Without commands for ``sync_timeout_s`` of wall time (no CPG, or it died) the
-  clock runs free, the arm holding the last command, until commands come back.
+  command stream is known up to t + step_s − command_delay_s: the arm never runs ahead of the
+  commands it has. With cpg/command alone that is a /clock the CPG answered at least that
+  recent; with cpg/trajectory the commands run a horizon ahead of the CPG's clock, so the sim
+  steps through the horizon with no round trip per step. However loaded the machine, the poses
+  do not depend on the speed (to ~1e-6 m: a CPG that misses clock messages takes longer
+  sub-stepped ticks, which the reconstruction bridges). Without commands for
+  ``sync_timeout_s`` of wall time (no CPG, or it died) the clock runs free, the arm holding the
+  last command, until commands come back.
 """
 
 from __future__ import annotations
@@ -42,10 +44,11 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 
 from softarm_core.plant import TrackerSample
-from softarm_ros.contract import CLOCK, CPG_COMMAND, JOINT_STATES, SIM_RESET, TOPIC_QOS, TRACKER_POSE
-from softarm_ros.joint_state import ordered
+from softarm_ros.command_input import CommandInput
+from softarm_ros.contract import CLOCK, CPG_COMMAND, CPG_TRAJECTORY, JOINT_STATES, SIM_RESET, TOPIC_QOS, TRACKER_POSE
 from softarm_ros.node import run_node
 from softarm_ros.params import (
     ParameterError,
@@ -58,12 +61,10 @@ from softarm_ros.stamps import (
     nanoseconds_to_stamp,
     seconds_to_nanoseconds,
     seconds_to_stamp,
-    stamp_to_seconds,
 )
 
 from .arm import SimulatedArm
 from .calibration import ArmCalibration, SimModel
-from .command_track import CommandTrack
 from .fidelity import PRESETS, Fidelity
 from .sim_node_params import CALIBRATION_PARAMS, PARAMS
 
@@ -75,7 +76,6 @@ STATUS_PERIOD_S = 10.0  # wall seconds between progress log lines
 # While waiting for the CPG, /clock is re-sent this often (wall s): the CPG's /clock subscription
 # is best effort (rclpy's TimeSource), so one lost message must not stall the lock-step.
 CLOCK_RESEND_S = 0.02
-MAX_LEAD_S = 1.0  # commands stamped further ahead of this node's clock are refused
 
 
 def _describe(c: ArmCalibration) -> str:
@@ -102,6 +102,7 @@ class SimNode(Node):
         self._limits = (v["min_tendon"], v["max_tendon"])
         self._delay = v["command_delay_s"]
         self._step_ns = seconds_to_nanoseconds(v["step_s"])
+        self._clock_period_ns = seconds_to_nanoseconds(v["clock_period_s"])
         self._publish_clock: bool = v["publish_clock"]
         self._sync: bool = v["publish_clock"] and v["sync_to_command"]
         self._sync_timeout = v["sync_timeout_s"]
@@ -109,7 +110,7 @@ class SimNode(Node):
         self._joint_names = model.layout.joint_names
         rng = np.random.default_rng(None if v["seed"] < 0 else v["seed"])
         self._arm = self._make_arm(v, model, fidelity, rng)
-        self._track = CommandTrack()
+        self._input = CommandInput(self._joint_names)
         self._last_tendons: np.ndarray | None = None
         self._last_t = 0.0
 
@@ -118,6 +119,7 @@ class SimNode(Node):
         self._pose_pub = self.create_publisher(PoseStamped, TRACKER_POSE, TOPIC_QOS)
         self._joint_pub = self.create_publisher(JointState, JOINT_STATES, TOPIC_QOS)
         self._sub = self.create_subscription(JointState, CPG_COMMAND, self._on_command, TOPIC_QOS)
+        self._trajectory_sub = self.create_subscription(JointTrajectory, CPG_TRAJECTORY, self._on_trajectory, TOPIC_QOS)
         self._reset_srv = self.create_service(Trigger, SIM_RESET, self._on_reset)
         if self._publish_clock:
             self._start_sim_clock(v["time_scale"])
@@ -125,7 +127,7 @@ class SimNode(Node):
             self._timer = self.create_timer(v["step_s"], self._realtime_step)
         clock = (
             f"publishing /clock at up to {v['time_scale']:g}x real time"
-            + (" in lock-step with cpg/command" if self._sync else "")
+            + (" in lock-step with cpg/command and cpg/trajectory" if self._sync else "")
             if self._publish_clock
             else "real time on the node clock"
         )
@@ -167,6 +169,7 @@ class SimNode(Node):
         self._synced = False
         self._wait_start: float | None = None
         self._last_clock_sent = 0.0
+        self._clock_sent_ns = -1
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._stats = _ClockStats(time.monotonic(), 0)
         self._timer = None
@@ -209,33 +212,21 @@ class SimNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
-        parsed = self._parse_command(msg)
-        if parsed is None:
-            return
-        stamp = stamp_to_seconds(msg.header.stamp)
-        if stamp > self._now() + MAX_LEAD_S:
-            self._warn(
-                f"ignoring cpg/command stamped {stamp:.3f} s, ahead of this node's clock "
-                f"({self._now():.3f} s): is cpg_node on the same clock (use_sim_time)?"
-            )
-            return
-        try:
-            self._track.add(stamp, *parsed)
-        except ValueError as e:
-            self._warn(f"ignoring cpg/command: {e}")
+        self._took(CPG_COMMAND, self._input.joint_state(msg, self._now()))
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        self._took(CPG_TRAJECTORY, self._input.trajectory(msg, self._now()))
+
+    def _took(self, topic: str, refusal: str) -> None:
+        """After a command message: say why it was refused (nothing changed), or step on."""
+        if refusal:
+            self._warn(f"ignoring {topic}: {refusal}")
             return
         if self._sync:
             if not self._synced:
                 self._synced = True
-                self.get_logger().info(f"cpg/command arriving: lock-step from t = {self._now():.2f} s")
+                self.get_logger().info(f"{topic} arriving: lock-step from t = {self._now():.2f} s")
             self._pump()
-
-    def _parse_command(self, msg: JointState) -> tuple[np.ndarray, np.ndarray | None] | None:
-        try:
-            return ordered(msg, self._joint_names)
-        except ValueError as e:
-            self._warn(f"ignoring cpg/command: {e}")
-            return None
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         # The arm restarts straight (tendons at zero); the sim clock never goes back.
@@ -257,7 +248,7 @@ class SimNode(Node):
         if self._arm.time is not None and t < self._arm.time:
             self.get_logger().warning(f"clock went back to {t:.3f} s: restarting the arm's time")
             self._arm.reset(self._arm.tendons)
-            self._track.clear()
+            self._input.clear()
             self._last_tendons = None
         self._advance(t)
 
@@ -273,8 +264,11 @@ class SimNode(Node):
                 break
             self._sim_ns += self._step_ns
             self._advance(nanoseconds_to_seconds(self._sim_ns))
-            self._clock_pub.publish(ClockMsg(clock=nanoseconds_to_stamp(self._sim_ns)))
+            if self._sim_ns - self._clock_sent_ns >= self._clock_period_ns:
+                self._send_clock()
             self._next_wall += self._wall_period
+        if blocked and self._clock_sent_ns != self._sim_ns:
+            self._send_clock()  # the time it waits at: the CPG must see it to send what comes next
         # Waiting for the CPG, polling at the step rate would only burn CPU the CPG needs:
         # its commands (and the watchdog timer) call this again.
         if blocked and not self._timer.is_canceled():
@@ -287,7 +281,7 @@ class SimNode(Node):
     def _may_step(self, now: float) -> bool:
         if not self._sync:
             return True
-        latest = self._track.latest_stamp
+        latest = self._input.track.latest_stamp
         need = nanoseconds_to_seconds(self._sim_ns + self._step_ns) - self._delay
         if not self._synced or (latest is not None and latest >= need - 1e-9):
             self._end_wait(now)
@@ -303,9 +297,13 @@ class SimNode(Node):
             self._end_wait(now)
             return True
         elif now - self._last_clock_sent > CLOCK_RESEND_S:
-            self._clock_pub.publish(ClockMsg(clock=nanoseconds_to_stamp(self._sim_ns)))
+            self._send_clock()
             self._last_clock_sent = now
         return False
+
+    def _send_clock(self) -> None:
+        self._clock_pub.publish(ClockMsg(clock=nanoseconds_to_stamp(self._sim_ns)))
+        self._clock_sent_ns = self._sim_ns
 
     def _end_wait(self, now: float) -> None:
         if self._wait_start is not None:
@@ -326,7 +324,7 @@ class SimNode(Node):
 
     # -- the arm -------------------------------------------------------------------------------
     def _advance(self, t: float) -> None:
-        command = self._track.at(t - self._delay)
+        command = self._input.track.at(t - self._delay)
         command = np.zeros(self._layout.n_tendons) if command is None else np.clip(command, *self._limits)
         for sample in self._arm.advance(t, command):
             self._publish_pose(sample)

@@ -104,7 +104,8 @@ PARAMS = [
         "command_delay_s",
         0.1,
         "the arm follows each command this long after its stamp; with "
-        "sync_to_command also how far the CPG may lag the clock (> CPG period + step_s), s",
+        "sync_to_command and cpg/command alone also how far the CPG may lag the clock "
+        "(> CPG period + step_s), s",
         (0.0, 1.0),
         read_only=True,
     ),
@@ -113,6 +114,15 @@ PARAMS = [
     ),
     Param("publish_clock", False, "own simulated time and publish /clock (others: use_sim_time:=true)", read_only=True),
     Param("time_scale", 1.0, "with publish_clock: sim seconds per wall second (an upper bound)", (0.01, 1000.0)),
+    Param(
+        "clock_period_s",
+        0.0,
+        "with publish_clock: /clock at most this often in sim time, and always at a time the "
+        "lock-step waits at (0: every step); each /clock wakes every use_sim_time node, so a "
+        "coarser clock leaves them more CPU; their timers then tick at this period at the fastest, s",
+        (0.0, 1.0),
+        read_only=True,
+    ),
     Param(
         "sync_to_command", True, "with publish_clock: lock-step with cpg/command (see command_delay_s)", read_only=True
     ),
