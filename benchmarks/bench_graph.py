@@ -13,6 +13,12 @@ Phase 2, sim time (sim_node publishes /clock at up to --time-scale, the others u
     (or spends its budget);
   * the sim-time speed-up: /clock advance per wall second, and real-time over sim-time wall
     time of a reproduce request.
+``--speed``, instead of both: the graph asked as fast as it goes (``--time-scale``, 1000 by
+default) on each of ``--arms`` (pcc, twin: one module; twin-2, pcc-2: two), the CPG driving a
+fixed action, with ``--horizon`` (cpg_node's horizon_s; 0 is the old lock-step on cpg/command
+alone) and ``--clock-period`` (sim_node's clock_period_s): sim seconds per wall second over
+``--speed-s`` of wall time after a warm-up, the CPU seconds each node spent per sim second, and
+the load average seen.
 
 Needs a built and sourced workspace. DDS stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE
 =LOCALHOST) on $ROS_DOMAIN_ID, else a pid-derived domain. All numbers depend on the machine's
@@ -195,6 +201,79 @@ def learn_request(graph: GraphClient, rig: Rig, rows: list[Row], args: argparse.
     }
 
 
+# --speed: (fidelity, modules) of each arm
+ARMS = {"pcc": ("kinematic", 1), "twin": ("twin", 1), "pcc-2": ("kinematic", 2), "twin-2": ("twin", 2)}
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU of a process so far (Linux /proc), s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def speed_phase(args: argparse.Namespace, env: dict[str, str], arm: str, log_dir: Path) -> dict[str, Any]:
+    """The graph of one arm as fast as it goes: sim s per wall s and CPU s per sim s per node."""
+    fidelity, modules = ARMS[arm]
+    policy = trained_policy(
+        args.policy if modules == 1 else Path(f"runs/policy-{modules}modules/policy.npz"), args.seed, env, modules
+    )
+    n = 3 * modules
+    cpg = {f"amplitude_{j}": 0.01 for j in range(1, n + 1)} | {"horizon_s": float(args.horizon)}
+    config = RigConfig(
+        time_scale=args.time_scale,
+        policy_file=policy,
+        save_file=log_dir / "learned.npz",
+        fidelity=fidelity,
+        modules=modules,
+        seed=args.seed,
+        overrides={"cpg_node": cpg, "sim_node": {"clock_period_s": float(args.clock_period)}},
+    )
+    rig = Rig(config, log_dir, env)
+    graph = None
+    try:
+        rig.start_nodes(args.timeout)
+        graph = GraphClient(None, True)
+        graph.wait_ready(rig, args.timeout)
+        start = graph.now()
+        rig.wait(lambda: graph.now() > start + args.warmup_s, args.timeout, "the warm-up")
+        procs = {m.name: m.pid for m in rig.procs}
+        cpu0 = {name: cpu_seconds(pid) for name, pid in procs.items()}
+        wall0, sim0, load0 = time.monotonic(), graph.now(), os.getloadavg()[0]
+        end = wall0 + args.speed_s
+        rig.wait(lambda: time.monotonic() >= end, args.speed_s + 10.0, "the speed window")
+        wall, sim = time.monotonic() - wall0, graph.now() - sim0
+        cpu = {name: cpu_seconds(pid) - cpu0[name] for name, pid in procs.items()}
+        return {
+            "arm": arm,
+            "fidelity": fidelity,
+            "modules": modules,
+            "horizon_s": args.horizon,
+            "clock_period_s": args.clock_period,
+            "time_scale": args.time_scale,
+            "speed": sim / wall,
+            "sim_s": sim,
+            "wall_s": wall,
+            "cpu_s_per_sim_s": {name: c / max(sim, 1e-9) for name, c in cpu.items()},
+            "load": [load0, os.getloadavg()[0]],
+        }
+    finally:
+        if graph is not None:
+            graph.close()
+        rig.stop()
+
+
+def print_speed(rows: list[dict[str, Any]], env: dict[str, str]) -> None:
+    print(f"\nROS 2 graph as fast as it goes (ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {os.cpu_count()} cores)")
+    for r in rows:
+        cpu = ", ".join(f"{k.removesuffix('_node')} {v:.3f}" for k, v in r["cpu_s_per_sim_s"].items())
+        print(
+            f"  {r['arm']:7s} horizon {r['horizon_s']:g} s, /clock every {r['clock_period_s']:g} s: "
+            f"{r['speed']:6.2f}x real time "
+            f"({r['sim_s']:.1f} s sim in {r['wall_s']:.1f} s wall, asked {r['time_scale']:g}x), "
+            f"load {r['load'][0]:.1f}->{r['load'][1]:.1f}; CPU s per sim s: {cpu}"
+        )
+
+
 def fmt(p: dict[str, float]) -> str:
     return f"p50 {p['p50']:7.2f}  p99 {p['p99']:7.2f}  max {p['max']:7.2f}  (n={p['n']})"
 
@@ -210,7 +289,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="trained policy (its workspace.npz beside it); trained with softarm-experiment --quick when missing",
     )
     ap.add_argument("--duration", type=float, default=10.0, help="real-time jitter/latency window, wall s")
-    ap.add_argument("--time-scale", type=float, default=10.0, help="sim-time phase: sim s per wall s")
+    ap.add_argument(
+        "--time-scale",
+        type=float,
+        help="sim-time phase: sim s per wall s (default 10; with --speed 1000, sim_node's largest: as fast as it goes)",
+    )
     ap.add_argument("--repeats", type=int, default=5, help="reproduce requests per phase (held-out targets)")
     ap.add_argument("--learn-iterations", type=int, default=30, help="learn request budget (0: no learn request)")
     ap.add_argument(
@@ -222,6 +305,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="targets, simulator and exploration seed")
     ap.add_argument("--timeout", type=float, default=60.0, help="wall s allowed for start-up and per request")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ap.add_argument("--speed", action="store_true", help="only the as-fast-as-it-goes speed of each of --arms")
+    ap.add_argument("--arms", default="pcc,twin,twin-2", help=f"--speed: arms, comma-separated ({', '.join(ARMS)})")
+    ap.add_argument("--horizon", type=float, default=0.1, help="--speed: cpg_node's horizon_s (0: cpg/command only)")
+    ap.add_argument(
+        "--clock-period", type=float, default=0.0, help="--speed: sim_node's clock_period_s (0: /clock every step)"
+    )
+    ap.add_argument("--speed-s", type=float, default=20.0, help="--speed: wall s measured per arm")
+    ap.add_argument("--warmup-s", type=float, default=3.0, help="--speed: sim s run before measuring")
     return ap
 
 
@@ -257,16 +348,35 @@ def print_report(real: dict[str, Any], simt: dict[str, Any], args: argparse.Name
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     env = own_dds_scope()
+    rerun = ["python", "benchmarks/bench_graph.py", *(shlex.quote(a) for a in (argv or sys.argv[1:]))]
+    if args.time_scale is None:
+        args.time_scale = 1000.0 if args.speed else 10.0
+    if args.speed:
+        return speed_main(args, env, rerun)
     policy = trained_policy(args.policy, args.seed, env)
     frequency = float(Policy.load(policy).metadata.get("frequency_hz", 1.0))
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
         real = run_phase(args, env, policy, 0.0, Path(tmp) / "real", frequency)
         simt = run_phase(args, env, policy, args.time_scale, Path(tmp) / "sim", frequency)
     print_report(real, simt, args, env)
-    rerun = ["python", "benchmarks/bench_graph.py", *(shlex.quote(a) for a in (argv or sys.argv[1:]))]
     print(f"\nrerun: {' '.join(rerun)}")
     if args.json:
         args.json.write_text(json.dumps({"real_time": real, "sim_time": simt, "argv": rerun}, indent=2))
+    return 0
+
+
+def speed_main(args: argparse.Namespace, env: dict[str, str], rerun: list[str]) -> int:
+    arms = args.arms.split(",")
+    unknown = [a for a in arms if a not in ARMS]
+    if unknown:
+        print(f"bench_graph: unknown arms {unknown} (arms: {', '.join(ARMS)})", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
+        rows = [speed_phase(args, env, arm, Path(tmp) / arm) for arm in arms]
+    print_speed(rows, env)
+    print(f"\nrerun: {' '.join(rerun)}")
+    if args.json:
+        args.json.write_text(json.dumps({"speed": rows, "argv": rerun}, indent=2))
     return 0
 
 
