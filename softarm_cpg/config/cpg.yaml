@@ -15,3 +15,4 @@
     phase_21_deg: 120.0     # φ21, degrees (cpg/params carries radians)
     phase_31_deg: 240.0     # φ31, degrees
     max_catchup_s: 1.0      # s: a longer clock gap integrates only this much (sub-stepped)
+    horizon_s: 0.1          # s: the command ahead on cpg/trajectory (0: cpg/command only)

@@ -34,5 +34,6 @@
     step_s: 0.01            # simulation step (joint_states period, sim clock increment), s
     publish_clock: false    # true: own sim time and publish /clock
     time_scale: 1.0         # with publish_clock: sim s per wall s (upper bound)
-    sync_to_command: true   # with publish_clock: lock-step with cpg/command
+    clock_period_s: 0.0     # with publish_clock: /clock at most this often in sim time (0: every step)
+    sync_to_command: true   # with publish_clock: lock-step with cpg/command and cpg/trajectory
     sync_timeout_s: 0.5     # wall s without the awaited command before the clock runs free

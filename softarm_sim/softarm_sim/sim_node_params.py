@@ -124,7 +124,10 @@ PARAMS = [
         read_only=True,
     ),
     Param(
-        "sync_to_command", True, "with publish_clock: lock-step with cpg/command (see command_delay_s)", read_only=True
+        "sync_to_command",
+        True,
+        "with publish_clock: lock-step with cpg/command and cpg/trajectory (see command_delay_s)",
+        read_only=True,
     ),
     Param(
         "sync_timeout_s",
