@@ -9,7 +9,7 @@ realistic tracker (80 Hz, 20 ms latency, 0.3 mm noise, 0.5 mm drifting bias, 16-
 Prints, per seed, true vs identified values with errors, the excitation length, and the steady
 feature error of the identified model against the hidden arm on random CPG actions.
 
-  python benchmarks/bench_identify.py                 # 40 s excitation, seeds 0..4
+  python benchmarks/bench_identify.py                 # 20 s excitation (the default design), seeds 0..4
   python benchmarks/bench_identify.py --duration 60 --positions-only
 """
 
@@ -59,7 +59,9 @@ def simulate(truth: SimModel, duration_s: float, seed: int, drift: bool) -> Reco
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=40.0, help="excitation length, s (<= 60)")
+    ap.add_argument(
+        "--duration", type=float, default=ExcitationDesign().duration_s, help="excitation length, s (<= 60)"
+    )
     ap.add_argument("--seeds", type=int, default=5, help="tracker noise seeds")
     ap.add_argument("--positions-only", action="store_true", help="fit without the tracker's orientation")
     ap.add_argument("--no-drift", action="store_true", help="tracker without its drifting bias")
@@ -69,6 +71,7 @@ def main() -> int:
     want = CalibratedExactPlant(cpg, HIDDEN).measure(actions)
     arcs, _ = gauge(HIDDEN)
     worst = {"L0-b-ō": 0.0, "d": 0.0, "gain": 0.0}
+    worst_lag_ms = 0.0
     for seed in range(args.seeds):
         rec = simulate(HIDDEN, args.duration, seed, not args.no_drift)
         if args.positions_only:
@@ -80,6 +83,7 @@ def main() -> int:
         worst["L0-b-ō"] = max(worst["L0-b-ō"], abs(p.rest_arc[0] / arcs[0] - 1))
         worst["d"] = max(worst["d"], abs(p.radius[0] / 0.045 - 1))
         worst["gain"] = max(worst["gain"], float(np.max(np.abs(p.gains / np.array(HIDDEN.calibration.gains) - 1))))
+        worst_lag_ms = max(worst_lag_ms, 1e3 * abs(p.lag_s - HIDDEN.actuator_lag_s))
         got = CalibratedExactPlant(cpg, result.model).measure(actions)
         amp = np.abs(got[:, :3] - want[:, :3]).max(1) * 1e3
         # A phase is defined only where both of its axes move: those with amplitudes >= 1 mm.
@@ -97,6 +101,7 @@ def main() -> int:
         f"{'positions only' if args.positions_only else 'positions + orientation'}, "
         f"{'no drift' if args.no_drift else 'drifting tracker bias'}): "
         + ", ".join(f"{k} {100 * v:.2f} %" for k, v in worst.items())
+        + f", lag {worst_lag_ms:.2f} ms"
     )
     return 0
 

@@ -25,7 +25,7 @@ except ImportError as exc:
 
 NS = "/softarm"
 STARTUP = 60.0
-RUN_TIMEOUT = 240.0  # wall s for a whole live run (20 s of sim time at 5x, plus the fit) on a loaded machine
+RUN_TIMEOUT = 240.0  # wall s for a whole live run (the default 20 s of sim time at 5x, plus the fit), loaded
 TIME_SCALE = 5.0
 # The hidden arm (test_identify.py's): L0 +10 %, d -10 %, b = 0.015 m, a weak and a strong tendon,
 # offsets, a 50 ms lag and a tracker frame turned and shifted; a tracker with 80 Hz, 20 ms latency
@@ -97,7 +97,8 @@ def test_live_run_recovers_the_hidden_arm(
     sim = procs.start(sim_node(install_dir, **HIDDEN, **TRACKER), ros_env, name="sim_node")
     wait_line(procs, sim, "sim_node:")
     out = tmp_path / "identified.yaml"
-    proc = procs.start(live(install_dir, out, "--duration", "20", "--use-sim-time"), ros_env, name="identify")
+    # The default excitation: the design users get is the one held to these tolerances.
+    proc = procs.start(live(install_dir, out, "--use-sim-time"), ros_env, name="identify")
     code, log = finish(procs, proc, RUN_TIMEOUT)
     assert code == 0, log
     assert "graph ready" in log and "excitation done" in log and f"wrote {out}" in log and "gain tendon_2" in log

@@ -24,7 +24,7 @@ MAX_TENDON_M = 0.06  # sim_node's max_tendon: no rig shortens a tendon further
 
 @dataclass(frozen=True)
 class ExcitationDesign:
-    duration_s: float = 40.0
+    duration_s: float = 20.0  # the accuracy targets hold from here on (docs/results.md); longer costs arm time
     rate_hz: float = 100.0
     f_min_hz: float = 0.1
     f_max_hz: float = 2.0

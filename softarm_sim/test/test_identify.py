@@ -34,6 +34,7 @@ TRUTH = SimModel(
     ArmCalibration((1.0, 0.9, 1.05), (0.001, -0.0005, 0.0), (0.05, -0.02, 0.3), (5.0, -3.0, 30.0)),
     0.05,
 )
+DEFAULT_S = ExcitationDesign().duration_s  # the hidden arm is identified from the default excitation
 
 
 def simulate(
@@ -68,7 +69,7 @@ def simulate(
 
 @pytest.fixture(scope="module")
 def fitted():
-    return identify(simulate(TRUTH, 30.0))
+    return identify(simulate(TRUTH, DEFAULT_S))
 
 
 def test_excitation_lines_are_distinct_per_tendon_and_cover_the_range() -> None:
@@ -104,14 +105,14 @@ def test_recovers_the_hidden_arm(fitted) -> None:
     assert p.delay_s == pytest.approx(DELAY_S - 0.005 + REALISTIC.latency_s, abs=0.005)
     np.testing.assert_allclose(fitted.tracker_rpy_deg, TRUTH.calibration.tracker_rpy_deg, atol=1.5)
     np.testing.assert_allclose(p.translation, TRUTH.calibration.tracker_translation, atol=2e-3)
-    assert fitted.rms_m < 1.5e-3 and fitted.duration_s == pytest.approx(30.0, abs=0.1)
+    assert fitted.rms_m < 1.5e-3 and fitted.duration_s == pytest.approx(DEFAULT_S, abs=0.1)
 
 
 def test_positions_only_identify_without_drift() -> None:
     # Positions alone see L0 - b only through the arc's second-order shape, so a drifting tracker
     # bias moves it by several %; with white noise only they also recover the arm.
     tracker = replace(REALISTIC, bias_std_m=0.0)
-    result = identify(simulate(TRUTH, 30.0, seed=2, orientation=False, tracker=tracker))
+    result = identify(simulate(TRUTH, DEFAULT_S, seed=2, orientation=False, tracker=tracker))
     arcs, _ = gauge(TRUTH)
     assert result.parameters.rest_arc[0] == pytest.approx(arcs[0], rel=0.03)
     assert result.parameters.radius[0] == pytest.approx(0.045, rel=0.03)
@@ -198,7 +199,7 @@ def write_bag(path: Path, rec: Recording | None, poses: bool = True) -> Path:
 
 
 def test_identify_from_a_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    bag = write_bag(tmp_path / "excitation", simulate(TRUTH, 20.0, seed=3))
+    bag = write_bag(tmp_path / "excitation", simulate(TRUTH, DEFAULT_S, seed=3))
     out = tmp_path / "identified.yaml"
     assert identify_cli.main(["bag", str(bag), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
