@@ -56,6 +56,7 @@ OPTIONS: dict[str, tuple[str, str]] = {
     "trakstar_link": ("--trakstar-link", "/tmp/softarm-test/trakstar"),
     "lag_s": ("--lag", "0.05"),
     "tracker_noise_m": ("--tracker-noise", "0.0"),
+    "arm": ("--arm", "twin"),
     "tracker_port": ("--tracker-port", "/dev/ttyUSB0"),
     "motor_port": ("--motor-port", "/dev/ttyUSB1"),
     "markers": ("--markers", "true"),

@@ -44,6 +44,7 @@ from .description import (  # noqa: F401 (re-exported: the rig's API in one plac
     params_file_path,
     ros_value,
 )
+from .emulated import ARMS
 from .processes import (  # noqa: F401 (re-exported: the rig's API in one place)
     STOP_TIMEOUT_S,
     Managed,
@@ -87,8 +88,8 @@ def _add_graph_options(p: argparse.ArgumentParser, d: RigConfig) -> None:
         "--rig",
         choices=RIG_NAMES,
         default=d.rig,
-        help="sim: the simulator; emulated: the device emulators with the PCC arm under the real "
-        "drivers; real: the drivers on the serial ports (both wall clock)",
+        help="sim: the simulator; emulated: the device emulators with the PCC arm (or --arm twin) under the "
+        "real drivers; real: the drivers on the serial ports (both wall clock)",
     )
     p.add_argument(
         "--time-scale",
@@ -147,6 +148,20 @@ def _add_device_options(p: argparse.ArgumentParser, d: RigConfig) -> None:
         default=d.tracker_noise_m,
         help="emulated rig: tracker white position noise (std), m",
     )
+    p.add_argument(
+        "--arm",
+        choices=ARMS,
+        default=d.arm,
+        help="emulated rig: the arm behind the device emulators, pcc (the PCC model, the default: the drivers' "
+        "check, light on CPU) or twin (the MuJoCo physics twin: gravity, tendon stiffness, its tensions load "
+        "the servos)",
+    )
+    p.add_argument(
+        "--twin-params",
+        type=Path,
+        default=d.twin_params,
+        help="emulated rig with --arm twin: the twin's parameter file (default: the installed config/twin.yaml)",
+    )
     p.add_argument("--tracker-port", default=d.tracker_port, help="real rig: trakSTAR serial port")
     p.add_argument("--motor-port", default=d.motor_port, help="real rig: Dynamixel bus serial port")
 
@@ -192,6 +207,8 @@ def config_from_args(args: argparse.Namespace) -> RigConfig:
         trakstar_link=args.trakstar_link,
         lag_s=args.lag,
         tracker_noise_m=args.tracker_noise,
+        arm=args.arm,
+        twin_params=args.twin_params,
         tracker_port=args.tracker_port,
         motor_port=args.motor_port,
         markers=args.markers,

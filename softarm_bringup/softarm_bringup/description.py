@@ -14,8 +14,9 @@ Rigs:
 - ``sim``: sim_node (owns ``/clock`` when ``time_scale > 0``), cpg_node, estimator_node,
   learner_node;
 - ``emulated``: pcc_rig_emulator (the Dynamixels and the trakSTAR on two pseudo-terminals with
-  the PCC arm between them, reading the drivers' own YAML files), tracker_node and motor_node on
-  its ptys, cpg_node, estimator_node, learner_node; wall clock;
+  the PCC arm, or with ``arm: twin`` the MuJoCo twin, between them, reading the drivers' own YAML
+  files; :mod:`.emulated`), tracker_node and motor_node on its ptys, cpg_node, estimator_node,
+  learner_node; wall clock;
 - ``real``: tracker_node and motor_node on the serial ports, cpg_node, estimator_node,
   learner_node; wall clock.
 
@@ -37,6 +38,8 @@ from pathlib import Path
 from typing import Any
 
 from softarm_sim.fidelity import PRESETS
+
+from .emulated import TRANSMITTER_RPY_DEG, TRANSMITTER_TRANSLATION, check_arm, emulator_arguments, tracker_frame
 
 NAMESPACE = "/softarm"
 RIG_NAMES = ("sim", "emulated", "real")
@@ -121,6 +124,10 @@ class RigConfig:
     trakstar_link: str = "/tmp/softarm-trakstar"
     lag_s: float = 0.02  # servo first-order lag
     tracker_noise_m: float = 0.0003  # tracker white position noise (std)
+    arm: str = "pcc"  # behind the emulated devices: the PCC model, or the MuJoCo twin ("twin")
+    twin_params: Path | None = None  # arm twin: its parameter file (None: the installed twin.yaml)
+    transmitter_translation: tuple[float, float, float] = TRANSMITTER_TRANSLATION  # emulated, base frame, m
+    transmitter_rpy_deg: tuple[float, float, float] = TRANSMITTER_RPY_DEG
     # real rig (udev names, README "Serial ports")
     tracker_port: str = "/dev/softarm_trakstar"
     motor_port: str = "/dev/softarm_dxl"
@@ -136,6 +143,7 @@ class RigConfig:
         """The rig's nodes to start, in start order."""
         if self.rig not in RIGS:
             raise ValueError(f"unknown rig {self.rig!r} (rigs: {', '.join(RIG_NAMES)})")
+        check_arm(self)
         if self.rig == "sim" and self.fidelity not in SIM_FIDELITIES:
             # sim_node would refuse it only once started; say so before anything starts.
             raise ValueError(f"unknown fidelity {self.fidelity!r} (fidelities: {', '.join(SIM_FIDELITIES)})")
@@ -174,7 +182,9 @@ def node_parameters(config: RigConfig) -> dict[str, dict[str, Any]]:
             "seed": int(config.seed),
             **({"time_scale": float(config.time_scale)} if sim else {}),
         },
-        "tracker_node": {"port": config.trakstar_link if emulated else config.tracker_port},
+        "tracker_node": {"port": config.trakstar_link, **tracker_frame(config)}
+        if emulated
+        else {"port": config.tracker_port},
         "motor_node": {"port": config.dynamixel_link if emulated else config.motor_port, "modules": modules},
         "cpg_node": {"use_sim_time": sim, "frequency_hz": float(config.frequency_hz), "modules": modules},
         "estimator_node": {
@@ -203,25 +213,7 @@ def config_file(node: str) -> ShareFile:
 
 def process_arguments(config: RigConfig) -> dict[str, tuple[str | ShareFile, ...]]:
     """Command lines of the rig's processes that are not ROS nodes."""
-    return {
-        # The emulator reads the drivers' own parameter files: one tendon map, one static transform.
-        "pcc_rig_emulator": (
-            "--dynamixel-link",
-            config.dynamixel_link,
-            "--trakstar-link",
-            config.trakstar_link,
-            "--motor-params",
-            config_file("motor_node"),
-            "--tracker-params",
-            config_file("tracker_node"),
-            "--modules",
-            str(int(config.modules)),
-            "--lag",
-            repr(float(config.lag_s)),
-            "--tracker-noise",
-            repr(float(config.tracker_noise_m)),
-        ),
-    }
+    return {"pcc_rig_emulator": emulator_arguments(config, config_file("motor_node"), config_file("tracker_node"))}
 
 
 def ros_value(value: Any) -> str:
@@ -317,7 +309,7 @@ def node_commands(config: RigConfig) -> list[NodeCommand]:
 _COMMON = ("modules", "seed", "frequency_hz", "estimator_rate_hz", "policy_file", "save_file", "markers")
 RIG_ARGUMENTS: dict[str, tuple[str, ...]] = {
     "sim": ("time_scale", "fidelity", *_COMMON),
-    "emulated": ("dynamixel_link", "trakstar_link", "lag_s", "tracker_noise_m", *_COMMON),
+    "emulated": ("dynamixel_link", "trakstar_link", "lag_s", "tracker_noise_m", "arm", *_COMMON),
     "real": ("tracker_port", "motor_port", *_COMMON),
 }
 ARGUMENT_HELP: dict[str, str] = {
@@ -338,6 +330,7 @@ ARGUMENT_HELP: dict[str, str] = {
     "trakstar_link": "emulated tracker port (tracker_node's port)",
     "lag_s": "emulated servo first-order lag, s",
     "tracker_noise_m": "emulated tracker white position noise (std), m",
+    "arm": "the arm behind the emulated devices: pcc (the PCC model) | twin (the MuJoCo physics twin)",
     "tracker_port": "trakSTAR serial port (tracker_node's port)",
     "motor_port": "Dynamixel bus serial port (motor_node's port)",
 }
