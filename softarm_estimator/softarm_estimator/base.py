@@ -5,22 +5,29 @@ Settledness (published beside the features so the learner can decide when to rea
 
     settledness = fill * 1 / (1 + d^2)
 
-- ``fill`` in [0, 1]: the fraction of one period of feature history present (times the
+- ``fill`` in [0, 1]: the fraction of the settledness history H present (times the
   estimator's own data fill, e.g. how much of the lock-in window holds samples). It is 0 until
-  the features exist and reaches 1 one period later at the earliest.
-- ``d``: the largest change of any feature over the last period, each in units of its own
-  tolerance: max over snapshots s taken during the last period (20 per period) and k of
+  the features exist and reaches 1 one history later at the earliest.
+- ``d``: the largest change of any feature over the last history H, each in units of its own
+  tolerance: max over snapshots s taken during it (20 per period, at least 5) and k of
   |f_k(now) - f_k(s)| / tol_k, with phase differences wrapped and
 
       tol(A_k)      = rel_tol * A_k + abs_tol
       tol(phase_kx) = phase_tol + abs_tol / min(A_x, A_k)   (an amplitude uncertainty abs_tol
                                                             is a phase uncertainty abs_tol/A)
 
-  so d = 1 means "moved by one tolerance during the last period": settledness 0.5 at full fill.
+  so d = 1 means "moved by one tolerance during the last history": settledness 0.5 at full fill.
   Defaults rel_tol = 2 %, abs_tol = 0.2 mm (tracker noise level), phase_tol = 2 deg, the
   agreement bounds of docs/DESIGN.md §6. Steady signal: ~1 (0.2 mm tracker noise costs a few %); after
   a change of the signal it falls as soon as the features move by more than a tolerance and
-  recovers one period after they stop moving. Computed lazily, at most once per sample.
+  recovers one history after they stop moving. Computed lazily, at most once per sample.
+
+H = ``settle_history_periods`` periods (default 1). A history of one period adds a period to
+every measurement after a change (the features stop moving one window after the motion does,
+and settledness one history after that); a short one (estimator_node uses a quarter period)
+checks that the features are not moving now, and leaves the proof that the window holds no
+transient to whoever knows when the motion changed (learner_node's dead time,
+docs/DESIGN.md §10).
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from softarm_core.features import AMPLITUDE_SLICE, PHASE_SLICE, wrap_angle
 
 SNAPSHOTS_PER_PERIOD = 20
+MIN_SNAPSHOTS = 5  # per history: a short history still compares several past estimates
 
 
 def validate_frequency(frequency_hz: float) -> float:
@@ -145,6 +153,7 @@ class StreamingEstimator(ABC):
         settle_rel_tol: float = 0.02,
         settle_abs_tol: float = 2e-4,
         settle_phase_tol: float = math.radians(2.0),
+        settle_history_periods: float = 1.0,
     ) -> None:
         if int(min_samples) < 1:
             raise ValueError(f"min_samples must be >= 1, got {min_samples}")
@@ -152,6 +161,7 @@ class StreamingEstimator(ABC):
             ("settle_rel_tol", settle_rel_tol),
             ("settle_abs_tol", settle_abs_tol),
             ("settle_phase_tol", settle_phase_tol),
+            ("settle_history_periods", settle_history_periods),
         ):
             if not (math.isfinite(val) and val > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {val!r}")
@@ -159,6 +169,7 @@ class StreamingEstimator(ABC):
         self._rel_tol = float(settle_rel_tol)
         self._abs_tol = float(settle_abs_tol)
         self._phase_tol = float(settle_phase_tol)
+        self.settle_history_periods = float(settle_history_periods)
         self._set_frequency(frequency_hz)
         self.reset()
 
@@ -216,7 +227,7 @@ class StreamingEstimator(ABC):
         f = self._cached_features()
         if f is None or not self._snapshots:
             return 0.0
-        fill = min(1.0, (self._t_last - self._t_first_features) * self._frequency_hz)
+        fill = min(1.0, (self._t_last - self._t_first_features) / self._history_s)
         fill *= self._data_fill()
         hist = np.array([s for _, s in self._snapshots])
         amp = f[AMPLITUDE_SLICE]
@@ -286,6 +297,11 @@ class StreamingEstimator(ABC):
         if not self._snapshots:
             self._t_first_features = t
         self._snapshots.append((t, f.copy()))
-        self._t_next_snapshot = t + self.period / SNAPSHOTS_PER_PERIOD
-        while self._snapshots[0][0] < t - self.period:
+        history = self._history_s
+        self._t_next_snapshot = t + min(self.period / SNAPSHOTS_PER_PERIOD, history / MIN_SNAPSHOTS)
+        while self._snapshots[0][0] < t - history:
             self._snapshots.popleft()
+
+    @property
+    def _history_s(self) -> float:
+        return self.settle_history_periods * self.period

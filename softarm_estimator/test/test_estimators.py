@@ -416,6 +416,31 @@ def test_settledness_rises_then_drops_after_step(cls):
     assert_features(est.features, stepped.expected, 0.005, 0.5 * DEG)
 
 
+def test_a_short_settledness_history_recovers_sooner_after_a_step():
+    """The lock-in features stop moving one window after a step of the signal; settledness over a
+    quarter-period history is back one quarter period after that, one period with the default."""
+    stepped = Signal(0.5, (0.018, 0.007, 0.010), 0.4, -1.0, 2.0, -1.0, 2.0)
+    recovered = {}
+    for history in (1.0, 0.25):
+        est = LockInEstimator(BASE.freq, settle_history_periods=history)
+        for ti, pi in zip(uniform_times(10.0, 80.0), BASE(uniform_times(10.0, 80.0))):
+            est.update(ti, pi)
+        t = 10.0 + uniform_times(5.0, 80.0)
+        ok = []
+        for ti, pi in zip(t, stepped(t)):
+            est.update(ti, pi)
+            ok.append(est.settledness >= 0.8)
+        recovered[history] = t[np.nonzero(~np.array(ok))[0][-1] + 1] - 10.0
+    period = 1.0 / BASE.freq
+    assert period < recovered[0.25] <= 1.3 * period + 0.05
+    assert recovered[1.0] >= recovered[0.25] + 0.6 * period
+
+
+def test_the_settledness_history_must_be_positive():
+    with pytest.raises(ValueError, match="settle_history_periods"):
+        LockInEstimator(1.0, settle_history_periods=0.0)
+
+
 def test_sampled_features_equal_fourier_features():
     from softarm_core.features import fundamental_basis, sampled_features
 
