@@ -269,3 +269,49 @@ class CPGNetwork:
         x = (r * (1.0 + cos_t)).sum(axis=0)
         dx = (dr * (1.0 + cos_t) - r * np.sin(theta) * dtheta).sum(axis=0)
         return x, dx
+
+
+def settling_time(
+    old_action: np.ndarray,
+    new_action: np.ndarray,
+    config: CPGConfig,
+    tolerance_m: float,
+    window_s: float,
+    dt: float = 0.01,
+    horizon_s: float = 3.0,
+) -> float:
+    """Time after a change from ``old_action`` (phase-locked and amplitude-converged) to
+    ``new_action`` from which a window of ``window_s`` averages the command error to at most
+    ``tolerance_m``; ``horizon_s`` if it never does within it.
+
+    The error at a time is the worst tendon's max_i |ri − Ai| + Ai·|wrap(θi − θ1 − ψi)|, metres
+    of tendon command: what the CPG's own dynamics have still to converge. A window average,
+    not the instantaneous error, because a feature estimate over the window sees the transient
+    through that average; the critically damped amplitude tail would otherwise take ~0.7 s to
+    reach 1 % of a step where the average gets there in ~0.4 s. ``dt`` is cpg_node's step at its
+    default 100 Hz; K = 1 actions only.
+    """
+    old, new = validate_actions(old_action), validate_actions(new_action)
+    if old.shape != new.shape or old.ndim != 1:
+        raise ValueError(f"two actions of one CPG, got shapes {old.shape} and {new.shape}")
+    n = oscillator_count(new.size)
+    net = CPGNetwork(config, action=old, n_oscillators=n)
+    net.r = old[:n].copy()
+    net.set_action(new)
+    psi, target = phase_offsets(new), new[:n]
+    steps = int(round(horizon_s / dt))
+    window = max(1, int(round(window_s / dt)))
+    error = np.empty(steps + 1)
+    for k in range(steps + 1):
+        if k:
+            net.step(dt)
+        rel = np.abs((net.theta - net.theta[0] - psi + np.pi) % TWO_PI - np.pi)
+        error[k] = np.max(np.abs(net.r - target) + target * rel)
+    if steps < window:
+        return horizon_s
+    area = np.concatenate(([0.0], np.cumsum(0.5 * (error[1:] + error[:-1]) * dt)))
+    mean = (area[window:] - area[:-window]) / (window * dt)
+    late = np.nonzero(mean > tolerance_m)[0]  # the last window start still above the tolerance
+    if late.size == 0:
+        return 0.0
+    return horizon_s if late[-1] + 1 >= mean.size else float((late[-1] + 1) * dt)

@@ -54,12 +54,19 @@ FEATURES_NAMES = (*FEATURE_NAMES, "settledness", "stamp")
 FEATURES_LABEL = ",".join(FEATURES_NAMES)
 METHODS = ("lockin", "adaptive")
 # Changing any of these rebuilds the estimator (what it learned no longer applies).
-REBUILD_PARAMS = ("method", "frequency_hz", "lockin_periods")
+REBUILD_PARAMS = ("method", "frequency_hz", "lockin_periods", "settle_history_periods")
 
 PARAMS = [
     Param("method", "lockin", f"estimator: {' | '.join(METHODS)}"),
     Param("frequency_hz", 1.0, "known signal frequency: must equal the CPG's frequency_hz, Hz", (0.01, 10.0)),
     Param("lockin_periods", 1.0, "lockin: sliding-window length in periods", (0.5, 100.0)),
+    Param(
+        "settle_history_periods",
+        0.25,
+        "settledness compares the features with their own values over this many periods (a short history "
+        "checks they are not moving now; learner_node's dead time proves the window holds no transient)",
+        (0.05, 10.0),
+    ),
     Param("publish_rate_hz", 0.0, "most features messages per second of stamp time (0: one per pose)", (0.0, 10000.0)),
     Param("expected_frame_id", "softarm_base", "warn (once) when poses arrive in another frame"),
     Param(
@@ -71,11 +78,13 @@ PARAMS = [
 ]
 
 
-def make_estimator(method: str, frequency_hz: float, lockin_periods: float) -> StreamingEstimator:
+def make_estimator(
+    method: str, frequency_hz: float, lockin_periods: float, settle_history_periods: float = 1.0
+) -> StreamingEstimator:
     if method == "lockin":
-        return LockInEstimator(frequency_hz, periods=lockin_periods)
+        return LockInEstimator(frequency_hz, periods=lockin_periods, settle_history_periods=settle_history_periods)
     if method == "adaptive":
-        return AdaptiveFourierEstimator(frequency_hz)
+        return AdaptiveFourierEstimator(frequency_hz, settle_history_periods=settle_history_periods)
     raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
 
 
@@ -106,7 +115,7 @@ class EstimatorNode(Node):
     @staticmethod
     def _build(v: dict) -> StreamingEstimator:
         try:
-            return make_estimator(v["method"], v["frequency_hz"], v["lockin_periods"])
+            return make_estimator(v["method"], v["frequency_hz"], v["lockin_periods"], v["settle_history_periods"])
         except ValueError as e:
             raise ParameterError(str(e)) from e
 

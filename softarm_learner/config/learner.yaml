@@ -9,7 +9,8 @@
     policy_file: ""            # policy .npz written by softarm-experiment ('' = none: requests are refused)
     save_file: ""              # '' = overwrite policy_file (atomically)
     save_on_shutdown: true     # save on shutdown if a learn request changed the policy
-    settle_time_s: 2.0         # node-clock dead time after a new action: CPG/arm ~1 s + one estimator period (1 Hz)
+    settle_time_s: 0.0         # fixed dead time after cpg_node confirms an action; 0 = the CPG's settling + arm_lag_s + one period
+    arm_lag_s: 0.17            # CPG command to tracker stamp: command delay 0.1 + actuator lag 0.05 + latency 0.02 (realistic)
     settle_threshold: 0.8      # estimator settledness needed (1 = steady; 0.5 = features moved one tolerance)
     iteration_timeout_s: 30.0  # wall-clock safety net per iteration
     default_max_iterations: 50 # learn budget when a request says 0

@@ -1,10 +1,15 @@
 """The running node graph as the learning loop's plant: one trial publishes an action on
 ``cpg/params`` and waits for settled features of the motion it makes.
 
-One trial: publish the action until cpg_node confirms it; wait ``settle_ns`` of node-clock time
-from then (the CPG and the arm settle in ~1 s, the estimator needs one period of the new
-motion); take the first ``estimator/features`` message received after that dead time whose
-settledness is at least ``threshold``.
+One trial: publish the action until cpg_node confirms it; wait a dead time of node-clock time
+from then; take the first ``estimator/features`` message stamped after it whose settledness is
+at least ``threshold``. The dead time is what provably clears the change from the features'
+window: the CPG's own settling time from the action it held to the new one
+(:func:`softarm_cpg.network.settling_time` with cpg_node's alpha, coupling and frequency_hz from
+/parameter_events), plus the arm's lag ``arm_lag_ns`` (command delay, actuator lag, tracker
+latency), plus one CPG period of lock-in window. When the held action is not known to have
+settled (the first trial, a failed one, another publisher), it is the conservative
+``FALLBACK_DEAD_S``. A ``settle_ns`` above 0 is a fixed dead time instead.
 
 What counts as a measurement (a still arm looks settled too): cpg_node's /parameter_events must
 confirm the action *after* this trial published it (a dead CPG's last events do not count), its
@@ -40,6 +45,7 @@ from typing import NamedTuple
 import numpy as np
 
 from softarm_core.layout import ArmLayout
+from softarm_cpg.network import CPGConfig, settling_time
 
 from .motion_check import Verdict, measured_window, motion_problem
 from .target_session import MeasurementFailed
@@ -48,6 +54,13 @@ POLL_S = 0.05  # wall-clock granularity of every wait (abort, clock and shutdown
 REPUBLISH_S = 0.5  # wall time between re-publications of an action the CPG has not confirmed
 JOINT_HISTORY = 20000  # joint_states samples kept: > one CPG period at 1 kHz x time_scale 10
 DEFAULT_CPG_FREQUENCY_HZ = 1.0  # until cpg_node's frequency_hz shows on /parameter_events
+# cpg_node's other dynamics parameters until /parameter_events show them (its defaults).
+DEFAULT_CPG = CPGConfig()
+CPG_PARAMS = ("frequency_hz", "alpha", "coupling")
+# The window-averaged command error the CPG's transient may leave in the features' window: with
+# it the features' error on the realistic arm stays that of a long wait (docs/decisions.md).
+CPG_TOLERANCE_M = 1e-5
+FALLBACK_DEAD_S = 2.0  # the CPG and the arm ~1 s (any action step), then one period at 1 Hz
 # What failed, the first word of a failure message (the motion check's is STILL).
 STALE, UNSETTLED = "stale", "unsettled"
 FEATURE_VALUES = 6  # Ax, Ay, Az, φYX, φZX, settledness (then optional labelled extras)
@@ -66,15 +79,24 @@ class Trial(NamedTuple):
     stamp_ns: int
 
 
+def dead_time_s(held: np.ndarray, action: np.ndarray, config: CPGConfig) -> float:
+    """From the CPG's change from the settled ``held`` to ``action`` until a one-period window
+    ending then holds none of its transient: its settling time plus one period (without the
+    arm's lag, which :class:`PlantSettings` adds)."""
+    period_s = 1.0 / config.frequency_hz
+    return settling_time(held, action, config, CPG_TOLERANCE_M, period_s) + period_s
+
+
 @dataclass(frozen=True)
 class PlantSettings:
     """How a trial is judged (learner_node reads them from its parameters per trial)."""
 
-    settle_ns: int  # dead time after the CPG confirms an action, node clock
+    settle_ns: int  # fixed dead time after the CPG confirms an action, node clock (0: from the CPG's dynamics)
     threshold: float  # settledness the features need
     timeout_s: float  # wall-clock safety net per trial
     motion_check: bool = True
     motion_tolerance: float = 0.3  # relative deviation of a tendon's peak-to-peak from 2·A
+    arm_lag_ns: int = 170_000_000  # CPG command to tracker stamp: command delay + actuator lag + latency
 
 
 @dataclass(frozen=True)
@@ -117,7 +139,9 @@ class GraphPlant:
         # parameter name -> (value, event number): a confirmation counts only if it came after the publication
         self._cpg_applied: dict[str, tuple[float, int]] = {}
         self._cpg_events = 0
-        self._cpg_frequency_hz = DEFAULT_CPG_FREQUENCY_HZ
+        self._cpg_dynamics = {name: getattr(DEFAULT_CPG, name) for name in CPG_PARAMS}
+        # The action a successful trial (or a settled hold) left the CPG converged on.
+        self._settled_action: np.ndarray | None = None
         self._cpg_cond = threading.Condition()  # an event arrived: a confirmation wakes its wait at once
         self._joints_lock = threading.Lock()
         self._joints: deque[tuple[int, np.ndarray]] = deque(maxlen=JOINT_HISTORY)
@@ -149,8 +173,8 @@ class GraphPlant:
             for name, value in doubles:
                 if name in self._action_params:
                     self._cpg_applied[name] = (value, self._cpg_events)
-                elif name == "frequency_hz" and value > 0.0:
-                    self._cpg_frequency_hz = value
+                elif name in CPG_PARAMS and value > 0.0:
+                    self._cpg_dynamics[name] = value
             self._cpg_cond.notify_all()
 
     def on_joint_states(self, names: tuple[str, ...], positions: Sequence[float], stamp_ns: int) -> None:
@@ -228,6 +252,8 @@ class GraphPlant:
     def trial(self, action: np.ndarray, settings: PlantSettings, check: Check) -> Trial:
         """:meth:`measure`, with its times (the features' stamp is the end of the window they describe)."""
         deadline = time.monotonic() + settings.timeout_s
+        dead_ns = self.dead_time_ns(action, settings)  # before publishing: the arm is not waiting on it
+        self._settled_action = None  # until this trial's features show the CPG converged
         published_ns = self.apply(action, check, deadline, settings.timeout_s)
         # The dead time starts when the CPG is known to run the action, not when it was sent.
         with self._features_cond:
@@ -253,12 +279,13 @@ class GraphPlant:
                 if (
                     s is not None
                     and s.seq > seq0
-                    and s.stamp_ns >= t_pub + settings.settle_ns
+                    and s.stamp_ns >= t_pub + dead_ns
                     and s.settledness >= settings.threshold
                     and np.all(np.isfinite(s.features))
                 ):
                     motion, verdict = self._motion_problem(action, s.stamp_ns, settings)
                     if verdict is Verdict.OK:
+                        self._settled_action = np.array(action, dtype=float)
                         return Trial(s.features.copy(), published_ns, t_pub, s.stamp_ns)
                     pending = s if verdict is Verdict.WAIT else None
                     if verdict is not Verdict.WAIT:
@@ -270,7 +297,7 @@ class GraphPlant:
                     raise MeasurementFailed(
                         f"{judged or motion} (within {settings.timeout_s:g} s)"
                         if motion
-                        else self._describe_wait(s, seq0, t_pub, settings)
+                        else self._describe_wait(s, seq0, t_pub, dead_ns, settings)
                     )
                 self._features_cond.wait(POLL_S)
 
@@ -278,22 +305,37 @@ class GraphPlant:
         """Put ``action`` back on the arm and wait for cpg_node to confirm it (and, with ``settle``,
         for the dead time after that). Returns what confirmed it."""
         deadline = time.monotonic() + settings.timeout_s
+        dead_ns = self.dead_time_ns(action, settings)
+        self._settled_action = None
         self.apply(action, check, deadline, settings.timeout_s)
         if settle:
             t_confirmed = self._now_ns()
-            while t_confirmed <= self._now_ns() < t_confirmed + settings.settle_ns:  # (a clock jump back ends it)
+            while t_confirmed <= self._now_ns() < t_confirmed + dead_ns:  # (a clock jump back ends it)
                 check()
                 if time.monotonic() > deadline:
                     raise MeasurementFailed(
                         f"the node clock did not advance the dead time within {settings.timeout_s:g} s"
                     )
                 time.sleep(POLL_S)
+            self._settled_action = np.array(action, dtype=float)
         return f"confirmed by {self.names.cpg_node}"
+
+    def dead_time_ns(self, action: np.ndarray, settings: PlantSettings) -> int:
+        """Node-clock time from cpg_node's confirmation of ``action`` until features stamped after
+        it describe only the new motion (the module docstring says how)."""
+        if settings.settle_ns > 0:
+            return settings.settle_ns
+        held, n = self._settled_action, self.layout.n_tendons
+        # K > 1 harmonic actions have no settling bound here: they take the fallback.
+        if held is None or held.shape != (2 * n - 1,) or np.shape(action) != held.shape or not self.applies(held):
+            return int(FALLBACK_DEAD_S * 1e9)
+        config = CPGConfig(*(self._cpg_dynamics[name] for name in CPG_PARAMS))
+        return int(dead_time_s(held, np.asarray(action, dtype=float), config) * 1e9) + settings.arm_lag_ns
 
     def _motion_problem(self, action: np.ndarray, stamp_ns: int, settings: PlantSettings) -> tuple[str, Verdict]:
         if not settings.motion_check:
             return "", Verdict.OK
-        period_ns = int(1e9 / self._cpg_frequency_hz)
+        period_ns = int(1e9 / self._cpg_dynamics["frequency_hz"])
         # Only the judged window is copied out under the lock: a pass over the whole history held
         # it long enough for the joint_states callback to fall behind and drop samples.
         with self._joints_lock:
@@ -309,15 +351,17 @@ class GraphPlant:
             topic=self.names.joints_topic,
         )
 
-    def _describe_wait(self, s: FeatureSample | None, seq0: int, t_pub: int, settings: PlantSettings) -> str:
+    def _describe_wait(
+        self, s: FeatureSample | None, seq0: int, t_pub: int, dead_ns: int, settings: PlantSettings
+    ) -> str:
         topic, timeout = self.names.features_topic, settings.timeout_s
         waited = (self._now_ns() - t_pub) / 1e9
-        settled_ns = t_pub + settings.settle_ns
+        settled_ns = t_pub + dead_ns
         if s is None or s.seq <= seq0:
             return f"{STALE}: no message on {topic} within {timeout:g} s of the action (is estimator_node running?)"
-        if waited * 1e9 < settings.settle_ns:
+        if waited * 1e9 < dead_ns:
             return (
-                f"{STALE}: node clock advanced only {waited:.2f} s of the {settings.settle_ns / 1e9:g} s dead time "
+                f"{STALE}: node clock advanced only {waited:.2f} s of the {dead_ns / 1e9:g} s dead time "
                 f"within {timeout:g} s wall (sim time stalled, or settle_time_s too long for iteration_timeout_s?)"
             )
         if s.stamp_ns < settled_ns:

@@ -46,10 +46,19 @@ PARAMS = [
     Param("save_on_shutdown", True, "save the policy on shutdown if a learn request updated it"),
     Param(
         "settle_time_s",
-        2.0,
-        "dead time after publishing an action before features count, node-clock s "
-        "(CPG and arm ~1 s, plus one estimator period)",
+        0.0,
+        "fixed dead time after cpg_node confirms an action before features count, node-clock s; 0 = from "
+        "the CPG's own settling from the action it held (its alpha, coupling, frequency_hz) + arm_lag_s + "
+        "one CPG period (2 s when the held action is not known to have settled)",
         (0.0, 600.0),
+    ),
+    Param(
+        "arm_lag_s",
+        0.17,
+        "with settle_time_s 0: how long after a CPG command the tracker's stamps show its effect, s "
+        "(sim_node's command_delay_s 0.1 + the realistic preset's 0.05 s actuator lag and 0.02 s latency; "
+        "on the rig softarm-identify's delay + lag, plus the tracker's latency)",
+        (0.0, 10.0),
     ),
     Param("settle_threshold", 0.8, "settledness the estimator must report for features to count", (0.0, 1.0)),
     Param(
@@ -136,4 +145,5 @@ def plant_settings(get: Get) -> PlantSettings:
         timeout_s=float(get("iteration_timeout_s")),
         motion_check=bool(get("motion_check")),
         motion_tolerance=float(get("motion_check_tolerance")),
+        arm_lag_ns=int(float(get("arm_lag_s")) * 1e9),
     )
