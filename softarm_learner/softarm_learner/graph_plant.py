@@ -138,6 +138,7 @@ class GraphPlant:
         self._feature_seq = 0
         # parameter name -> (value, event number): a confirmation counts only if it came after the publication
         self._cpg_applied: dict[str, tuple[float, int]] = {}
+        self._cpg_set_ns: dict[str, int] = {}  # parameter name -> its event's stamp (cpg_node's clock; 0: none)
         self._cpg_events = 0
         self._cpg_dynamics = {name: getattr(DEFAULT_CPG, name) for name in CPG_PARAMS}
         # The action a successful trial (or a settled hold) left the CPG converged on.
@@ -166,13 +167,15 @@ class GraphPlant:
             self._features_cond.notify_all()
         return True
 
-    def on_cpg_event(self, doubles: Iterable[tuple[str, float]]) -> None:
-        """One of cpg_node's /parameter_events: its new and changed double parameters."""
+    def on_cpg_event(self, doubles: Iterable[tuple[str, float]], stamp_ns: int = 0) -> None:
+        """One of cpg_node's /parameter_events: its new and changed double parameters, and the
+        event's stamp (when cpg_node set them, on its clock; 0 = unknown)."""
         with self._cpg_cond:
             self._cpg_events += 1
             for name, value in doubles:
                 if name in self._action_params:
                     self._cpg_applied[name] = (value, self._cpg_events)
+                    self._cpg_set_ns[name] = stamp_ns
                 elif name in CPG_PARAMS and value > 0.0:
                     self._cpg_dynamics[name] = value
             self._cpg_cond.notify_all()
@@ -258,7 +261,7 @@ class GraphPlant:
         # The dead time starts when the CPG is known to run the action, not when it was sent.
         with self._features_cond:
             seq0 = self._feature_seq
-        t_pub = self._now_ns()
+        t_pub = self._applied_ns(published_ns)
         motion = ""  # why the latest settled features were not this action's motion
         judged = ""  # the same, from the latest features judged (a failure rather than an unknown)
         # Settled features whose window joint_states have not reached yet: judged again, not
@@ -319,6 +322,16 @@ class GraphPlant:
                 time.sleep(POLL_S)
             self._settled_action = np.array(action, dtype=float)
         return f"confirmed by {self.names.cpg_node}"
+
+    def _applied_ns(self, published_ns: int) -> int:
+        """When the CPG took the action just confirmed: its events' stamp, not their arrival (the
+        trip back costs tens of ms of arm time per trial), within [publication, now]."""
+        now = self._now_ns()
+        with self._cpg_cond:
+            stamps = [self._cpg_set_ns.get(name, 0) for name in self._action_params]
+        if not stamps or min(stamps) <= 0:
+            return now
+        return min(now, max(published_ns, max(stamps)))
 
     def dead_time_ns(self, action: np.ndarray, settings: PlantSettings) -> int:
         """Node-clock time from cpg_node's confirmation of ``action`` until features stamped after

@@ -278,9 +278,12 @@ class LearnerNode(Node):
         if msg.node != self._cpg_fqn:
             return
         self._graph.on_cpg_event(
-            (p.name, p.value.double_value)
-            for p in (*msg.new_parameters, *msg.changed_parameters)
-            if p.value.type == ParameterType.PARAMETER_DOUBLE
+            (
+                (p.name, p.value.double_value)
+                for p in (*msg.new_parameters, *msg.changed_parameters)
+                if p.value.type == ParameterType.PARAMETER_DOUBLE
+            ),
+            stamp_to_nanoseconds(msg.stamp),
         )
 
     def _on_joint_states(self, msg: JointState) -> None:
