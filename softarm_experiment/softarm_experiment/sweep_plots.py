@@ -43,4 +43,5 @@ def save_sweep_figures(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
         fig.tight_layout()
         paths.append(out / f"sweep_{kind}.png")
         save_png(fig, paths[-1])
+        plt.close(fig)  # pyplot keeps every figure it made until closed
     return paths
