@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -280,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_presentation(epoch: int, _j: int, err: float, _n: int) -> None:
         b = bar("train", config.epochs * n_train, "training")
-        b.set_postfix(epoch=epoch + 1, err=f"{err:.3f}", refresh=False)
+        # Only when the bar may print: set_postfix costs ~15x an update, and runs once a target.
+        if not b.disable and time.time() - b.last_print_t >= b.mininterval:
+            b.set_postfix(epoch=epoch + 1, err=f"{err:.3f}", refresh=False)
         b.update(1)
 
     hooks = {
