@@ -2,20 +2,26 @@
 """Learning benchmark: the paper's simulation experiment under several settings, beside the paper.
 
 Each scenario runs ``softarm_experiment.experiment.run_experiment`` in-process on one core and
-prints mean/median repeatability and generalisation error, trials, wall time, the CPU time of the
-whole run and the CPU cost of one training trial (CPU time of the training phase without its
-learning-curve probes, divided by the training trials; BLAS single-threaded as in training).
-Targets (issue 7): <= 100 us per trial, paper-protocol (seed 0) <= 30 s CPU.
+prints mean/median repeatability and generalisation error, trials, wall time, the CPU cost of one
+training trial (CPU time of the training phase without its learning-curve probes, divided by the
+training trials; BLAS single-threaded as in training) and, side by side, the CPU seconds of the
+training phase, of the in-process run and of the whole ``softarm-experiment`` command for the same
+configuration (a fresh interpreter: imports, workspace, training, evaluation, files and plots; its
+user + sys time as the operating system counts it, like ``/usr/bin/time``). ``--no-command`` skips
+the command run, which doubles the benchmark's time. Target: the whole command <= 30 s CPU.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
+import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import checkout  # noqa: F401 (the checkout's packages first on sys.path)
@@ -83,12 +89,43 @@ def run_local_linear(config: ExperimentConfig) -> ExperimentResult:
     return ExperimentResult(config, ws, learner, TrainingLog(), rep, gen, dist, time.perf_counter() - start)
 
 
-def run(name: str, seed: int, modules: int, policies: dict[str, Path], tmp: Path) -> dict:
+# ExperimentConfig fields whose softarm-experiment option is not --field-name.
+OPTION_NAMES = {"frequency_hz": "--frequency"}
+
+
+def command_args(cfg: ExperimentConfig) -> list[str]:
+    """softarm-experiment's options for ``cfg`` (what differs from the defaults, the seed and arm)."""
+    default = ExperimentConfig(modules=cfg.modules)
+    args = ["--seed", str(cfg.seed), "--modules", str(cfg.modules)]
+    for f in fields(ExperimentConfig):
+        value = getattr(cfg, f.name)
+        if f.name in ("seed", "modules", "actions") or value == getattr(default, f.name):
+            continue
+        if f.name == "hindsight":
+            args.append("--no-hindsight")
+        else:
+            args += [OPTION_NAMES.get(f.name, "--" + f.name.replace("_", "-")), str(value)]
+    return args
+
+
+def command_cpu(cfg: ExperimentConfig, out: Path) -> tuple[float, dict]:
+    """User + sys CPU seconds of the whole command in a fresh interpreter, and its metrics."""
+    packages = [str(p.parent) for p in sorted(checkout.ROOT.glob("softarm_*/package.xml"))]  # as checkout does
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([*packages, os.environ.get("PYTHONPATH", "")]))
+    argv = [sys.executable, "-m", "softarm_experiment.cli", *command_args(cfg), "--out", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run(argv, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return cpu, json.loads((out / "metrics.json").read_text())
+
+
+def run(name: str, seed: int, modules: int, policies: dict[str, Path], tmp: Path, command: bool = True) -> dict:
     cfg = replace(SCENARIOS[name], seed=seed, modules=modules, actions=None)  # the action box of `modules`
     if name in NEEDS_PRETRAINED:
         base = NEEDS_PRETRAINED[name]
         if base not in policies:
-            run(base, seed, modules, policies, tmp)
+            run(base, seed, modules, policies, tmp, command=False)
         cfg = replace(cfg, init_policy=str(policies[base]))
     print(f"running {name} ...", file=sys.stderr, flush=True)
     t0 = time.process_time()
@@ -98,6 +135,15 @@ def run(name: str, seed: int, modules: int, policies: dict[str, Path], tmp: Path
     m["train_cpu_s"] = result.log.cpu_time_s
     m["trial_cpu_us"] = result.log.cpu_us_per_trial
     policies[name] = result.policy.save(tmp / f"{name}.npz")
+    m["command_cpu_s"] = float("nan")
+    if command and name not in NO_TRAINING:
+        print(f"running {name} as softarm-experiment ...", file=sys.stderr, flush=True)
+        m["command_cpu_s"], cm = command_cpu(cfg, tmp / f"{name}-command")
+        same = {k: cm[k] for k in ("repeatability", "generalization", "samples")} == {
+            k: m[k] for k in ("repeatability", "generalization", "samples")
+        }
+        if not same:
+            print(f"warning: {name}: the command's metrics differ from the in-process run's", file=sys.stderr)
     return m
 
 
@@ -114,22 +160,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--modules", type=int, default=1, help="arm modules in series (action of 6N - 1 components)")
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.add_argument("--no-command", action="store_true", help="skip the whole-command run (its CPU column: nan)")
     args = p.parse_args(argv)
     names = args.scenario or list(SCENARIOS)
     rows, policies = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
-            rows[name] = run(name, args.seed, args.modules, policies, Path(tmp))
+            rows[name] = run(name, args.seed, args.modules, policies, Path(tmp), command=not args.no_command)
     print()
     if args.modules != 1:
         print(f"arm: {args.modules} modules")
     print(
         f"{'scenario':18s} {'repeat. mean':>12s} {'median':>8s} {'general. mean':>13s} {'median':>8s} "
-        f"{'trials':>8s} {'err@35k':>8s} {'wall s':>7s} {'cpu s':>7s} {'us/trial':>8s}"
+        f"{'trials':>8s} {'err@35k':>8s} {'wall s':>7s} {'us/trial':>8s} {'CPU s: train':>12s} {'run':>6s} "
+        f"{'command':>7s}"
     )
     print(
         f"{'paper (simulation)':18s} {PAPER['repeatability']:12.4f} {'':>8s} {PAPER['generalization']:13.4f} "
-        f"{'':>8s} {'n/a':>8s} {'':>8s} {'':>7s} {'':>7s} {'':>8s}  ({PAPER['samples']} presentations)"
+        f"{'':>8s} {'n/a':>8s} {'':>8s} {'':>7s} {'':>8s} {'':>12s} {'':>6s} {'':>7s}  "
+        f"({PAPER['samples']} presentations)"
     )
     for name, m in rows.items():
         r, g, c = m["repeatability"], m["generalization"], m["learning_curve"]
@@ -141,8 +190,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(
             f"{name:18s} {r['mean']:12.4f} {r['median']:8.4f} {g['mean']:13.4f} {g['median']:8.4f} "
-            f"{m['samples']:8d} {at35k:8.4f} {m['wall_time_s']:7.1f} {m['cpu_time_s']:7.1f} "
-            f"{m['trial_cpu_us']:8.1f}  (+{m['workspace_trials']} workspace = {arm_trials(m)} arm trials)"
+            f"{m['samples']:8d} {at35k:8.4f} {m['wall_time_s']:7.1f} {m['trial_cpu_us']:8.1f} "
+            f"{m['train_cpu_s']:12.1f} {m['cpu_time_s']:6.1f} {m['command_cpu_s']:7.1f}  "
+            f"(+{m['workspace_trials']} workspace = {arm_trials(m)} arm trials)"
         )
         if m["config"].get("init_policy"):
             print(
