@@ -28,6 +28,9 @@ from rig_nodes import kill_node, managed, restart_node, until_answered
 from softarm_bringup.bringup import Rig, RigError
 from softarm_core.atomic import orphans
 
+# CPG kills land this much sim time at most after the second trial began: inside its ~2.3 s of
+# arm time (a later kill meets the next trial's confirmation instead, a weaker test).
+KILL_WITHIN_S = 2.0
 # The arm follows a command sim_node's command_delay_s (0.1 s) after its stamp, and the motion
 # check's still tail is a tenth of the CPG's 1 s period: features stamped later than both after
 # the CPG's last command describe a window the CPG did not drive.
@@ -127,7 +130,9 @@ def attack_cpg_kills(rig: Rig, attacker: Attacker, targets: np.ndarray, n: int, 
     stats: dict[str, Any] = {"recovered": 0, "recovery_requests": [], "kill_codes": [], "messages": []}
     stats["late_stamps"], stats["max_iteration_error"] = [], []
     for i in range(n):
-        _cpg_kill_round(t, stats, rig, attacker, targets[i % len(targets)], float(rng.uniform(0.1, 3.0)), timeout)
+        _cpg_kill_round(
+            t, stats, rig, attacker, targets[i % len(targets)], float(rng.uniform(0.1, KILL_WITHIN_S)), timeout
+        )
     t.extra = stats
     return t
 
