@@ -30,7 +30,9 @@ class ExcitationDesign:
     f_max_hz: float = 2.0
     low_m: float = 0.002
     high_m: float = 0.038
-    fade_s: float = 2.0
+    # The fade is a window: it smears each tendon's lines into the others' and leaves its seconds
+    # weakly excited, so it is kept short; 1 s still starts the arm without a step.
+    fade_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not (MIN_EXCITATION_S <= self.duration_s <= MAX_EXCITATION_S):
