@@ -295,18 +295,28 @@ def settling_time(
     if old.shape != new.shape or old.ndim != 1:
         raise ValueError(f"two actions of one CPG, got shapes {old.shape} and {new.shape}")
     n = oscillator_count(new.size)
-    net = CPGNetwork(config, action=old, n_oscillators=n)
-    net.r = old[:n].copy()
-    net.set_action(new)
     psi, target = phase_offsets(new), new[:n]
     steps = int(round(horizon_s / dt))
     window = max(1, int(round(window_s / dt)))
-    error = np.empty(steps + 1)
+    # Amplitudes in closed form: from rest at the old amplitude the critically damped error is
+    # (A_old − A)(1 + αt/2)·e^(−αt/2). Phases integrated (RK4) from the old locked offsets.
+    x = 0.5 * config.alpha * dt * np.arange(steps + 1)
+    amplitude_error = np.abs(old[:n] - target)[None, :] * ((1.0 + x) * np.exp(-x))[:, None]
+    bias = psi[None, :] - psi[:, None]
+
+    def rate(theta: np.ndarray) -> np.ndarray:  # ω drops out of the offsets θi − θ1
+        return config.coupling * np.sin(theta[None, :] - theta[:, None] - bias).sum(axis=1)
+
+    theta = phase_offsets(old).astype(float)
+    phase_error = np.empty((steps + 1, n))
     for k in range(steps + 1):
         if k:
-            net.step(dt)
-        rel = np.abs((net.theta - net.theta[0] - psi + np.pi) % TWO_PI - np.pi)
-        error[k] = np.max(np.abs(net.r - target) + target * rel)
+            k1 = rate(theta)
+            k2 = rate(theta + 0.5 * dt * k1)
+            k3 = rate(theta + 0.5 * dt * k2)
+            theta = theta + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + rate(theta + dt * k3))
+        phase_error[k] = np.abs((theta - theta[0] - psi + np.pi) % TWO_PI - np.pi)
+    error = np.max(amplitude_error + target[None, :] * phase_error, axis=1)
     if steps < window:
         return horizon_s
     area = np.concatenate(([0.0], np.cumsum(0.5 * (error[1:] + error[:-1]) * dt)))

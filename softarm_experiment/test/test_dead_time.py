@@ -89,3 +89,15 @@ def test_the_dead_time_keeps_the_features_error_of_the_long_wait_on_the_realisti
     assert new <= 1.1 * old, f"mean |R| {new:.5f} at the dead time against {old:.5f} after 2 s"
     assert np.median(times["new"]) < np.median(times["old"]) - 0.4
     assert max(times["new"]) < 2.1
+
+
+def test_the_cpg_settles_at_once_on_its_own_action_and_later_after_a_larger_step() -> None:
+    from softarm_cpg.network import settling_time
+
+    config, held = CPGConfig(), np.array([0.01, 0.012, 0.008, 2.0, 4.0])
+    step = np.array([0.008, -0.006, 0.004, 0.4, 0.4])
+    assert settling_time(held, held, config, 1e-5, 1.0) == 0.0
+    small, large = (settling_time(held, held + f * step, config, 1e-5, 1.0) for f in (0.1, 1.0))
+    assert 0.0 < small < large < 1.0
+    with pytest.raises(ValueError, match="two actions of one CPG"):
+        settling_time(held, np.ones(7), config, 1e-5, 1.0)
