@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="--quick",
         help="softarm-experiment options for a missing --policy (the nominal kinematic arm)",
     )
-    ap.add_argument("--excitation-s", type=float, default=40.0, help="identification excitation, s (<= 60)")
+    ap.add_argument("--excitation-s", type=float, default=20.0, help="identification excitation, s (<= 60)")
     ap.add_argument(
         "--seconds-per-trial",
         type=float,
