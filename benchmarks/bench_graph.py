@@ -17,8 +17,8 @@ Phase 2, sim time (sim_node publishes /clock at up to --time-scale, the others u
 default) on each of ``--arms`` (pcc, twin: one module; twin-2, pcc-2: two), the CPG driving a
 fixed action, with ``--horizon`` (cpg_node's horizon_s; 0 is the old lock-step on cpg/command
 alone) and ``--clock-period`` (sim_node's clock_period_s): sim seconds per wall second over
-``--speed-s`` of wall time after a warm-up, the CPU seconds each node spent per sim second, and
-the load average seen.
+``--speed-s`` of wall time after a warm-up, the CPU seconds each node spent per sim second,
+the load average seen; and the share of wall time sim_node spent waiting for the CPG.
 
 Needs a built and sourced workspace. DDS stays on this machine (ROS_AUTOMATIC_DISCOVERY_RANGE
 =LOCALHOST) on $ROS_DOMAIN_ID, else a pid-derived domain. All numbers depend on the machine's
@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shlex
 import sys
 import tempfile
@@ -243,6 +244,8 @@ def speed_phase(args: argparse.Namespace, env: dict[str, str], arm: str, log_dir
         rig.wait(lambda: time.monotonic() >= end, args.speed_s + 10.0, "the speed window")
         wall, sim = time.monotonic() - wall0, graph.now() - sim0
         cpu = {name: cpu_seconds(pid) - cpu0[name] for name, pid in procs.items()}
+        sim_log = next(m for m in rig.procs if m.name == "sim_node").output()
+        waits = re.findall(r"(\d+) % of it waiting for the CPG", sim_log)
         return {
             "arm": arm,
             "fidelity": fidelity,
@@ -254,6 +257,8 @@ def speed_phase(args: argparse.Namespace, env: dict[str, str], arm: str, log_dir
             "sim_s": sim,
             "wall_s": wall,
             "cpu_s_per_sim_s": {name: c / max(sim, 1e-9) for name, c in cpu.items()},
+            # sim_node's own figure over its last 10 s status period
+            "waiting_for_cpg_pct": int(waits[-1]) if waits else None,
             "load": [load0, os.getloadavg()[0]],
         }
     finally:
@@ -270,7 +275,8 @@ def print_speed(rows: list[dict[str, Any]], env: dict[str, str]) -> None:
             f"  {r['arm']:7s} horizon {r['horizon_s']:g} s, /clock every {r['clock_period_s']:g} s: "
             f"{r['speed']:6.2f}x real time "
             f"({r['sim_s']:.1f} s sim in {r['wall_s']:.1f} s wall, asked {r['time_scale']:g}x), "
-            f"load {r['load'][0]:.1f}->{r['load'][1]:.1f}; CPU s per sim s: {cpu}"
+            f"{r['waiting_for_cpg_pct']} % waiting for the CPG, load {r['load'][0]:.1f}->{r['load'][1]:.1f}; "
+            f"CPU s per sim s: {cpu}"
         )
 
 
