@@ -182,10 +182,16 @@ class LearnerNode(Node):
             f"serving {self.resolve_service_name(LEARNER_SET_TARGET)} and the action "
             f"{self.resolve_service_name(LEARNER_REACH_TARGET)}, "
             f"publishing {self._cpg_pub.topic_name} and {self._progress_pub.topic_name}, "
-            f"reading {self._features_sub.topic_name} (settle {self._param('settle_time_s')} s, "
+            f"reading {self._features_sub.topic_name} ({self._dead_time()}, "
             f"settledness >= {self._param('settle_threshold')}, "
             f"{'sim' if self._param('use_sim_time') else 'wall'} time)"
         )
+
+    def _dead_time(self) -> str:
+        fixed = float(self._param("settle_time_s"))
+        if fixed > 0.0:
+            return f"dead time {fixed:g} s"
+        return f"dead time: the CPG's settling + arm_lag_s {float(self._param('arm_lag_s')):g} s + one period"
 
     # --- parameters ----------------------------------------------------------------------------
     def _param(self, name: str) -> Any:
