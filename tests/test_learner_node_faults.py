@@ -209,7 +209,7 @@ def test_a_cpg_not_connected_to_the_arm_fails_the_request(
 ) -> None:
     """cpg_node confirms every action, but its commands go nowhere: the simulator runs free with a
     still arm, which the estimator reports as settled."""
-    graph.restart_cpg("-r", "cpg/command:=cpg/command_to_nowhere")
+    graph.restart_cpg("-r", "cpg/command:=cpg/command_to_nowhere", "-r", "cpg/trajectory:=cpg/trajectory_to_nowhere")
     try:
         proc = own_learner(policy_file=trained / "policy.npz", iteration_timeout_s=6.0, save_on_shutdown=False)
         resp = probe.set_target(held_out(workspace, 1)[0], timeout=60.0)
