@@ -56,7 +56,9 @@ ACTION_PARAMS = {
     "phase_21_deg": 120.0,
     "phase_31_deg": 240.0,
 }
-AMP_RTOL, PHASE_TOL = 0.02, math.radians(2.0)
+# The estimator's own agreement bounds (docs/DESIGN.md §6): 2 % + 0.2 mm, 2°. "Settled" means the
+# features move less than these, so a test cannot ask for more.
+AMP_RTOL, AMP_ATOL, PHASE_TOL = 0.02, 0.2e-3, math.radians(2.0)
 
 
 def seconds(stamp: Any) -> float:
@@ -141,7 +143,7 @@ def assert_features_match(node: Node, inbox: Inbox, action: np.ndarray, timeout:
     assert 0.0 < newest <= nanoseconds_to_seconds(node.get_clock().now().nanoseconds) + 1e-3
     assert newest >= inbox.messages[0].data[6]
     got = np.array(msg.data[:5])
-    np.testing.assert_allclose(got[:3], expected[:3], rtol=AMP_RTOL)
+    np.testing.assert_allclose(got[:3], expected[:3], rtol=AMP_RTOL, atol=AMP_ATOL)
     assert np.all(np.abs(wrap_angle(got[3:] - expected[3:])) < PHASE_TOL), (
         f"phases {np.degrees(got[3:])} deg, expected {np.degrees(expected[3:])} deg"
     )

@@ -60,7 +60,11 @@ def test_sim_time_only_on_the_sim_rig_with_a_time_scale() -> None:
 
 def test_driver_ports_follow_the_rig() -> None:
     emulated = node_parameters(RigConfig(rig="emulated", dynamixel_link="/tmp/d", trakstar_link="/tmp/t"))
-    assert emulated["motor_node"] == {"port": "/tmp/d", "modules": 1} and emulated["tracker_node"] == {"port": "/tmp/t"}
+    assert emulated["motor_node"] == {"port": "/tmp/d", "modules": 1}
+    # The emulated transmitter is not at the arm's base, as on a real rig: tracker_node gets the
+    # transform that undoes it.
+    assert emulated["tracker_node"]["port"] == "/tmp/t"
+    assert set(emulated["tracker_node"]) == {"port", "transform_translation", "transform_rpy_deg"}
     real = node_parameters(RigConfig(rig="real", motor_port="/dev/ttyUSB1", tracker_port="/dev/ttyUSB0"))
     assert real["motor_node"] == {"port": "/dev/ttyUSB1", "modules": 1}
     assert real["tracker_node"] == {"port": "/dev/ttyUSB0"}
