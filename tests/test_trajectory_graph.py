@@ -159,7 +159,14 @@ def test_sim_node_never_steps_past_the_commands_it_has_when_the_cpg_is_killed(
         lambda: "the sim in lock-step with cpg/trajectory\n" + process_manager.output(sim),
     )
     synced = latest["clock"]
-    spin_until(node, lambda: latest["clock"] > synced + 2.0, 60.0, "2 s of sim time in lock-step")
+    # This node's subscription may match after the sim has run for a while: wait for its own
+    # trajectories too, or "the last trajectory seen" would be none.
+    spin_until(
+        node,
+        lambda: latest["clock"] > synced + 2.0 and latest["end"] > synced + 2.0,
+        60.0,
+        "2 s of sim time in lock-step, and cpg/trajectory seen here",
+    )
 
     cpg.kill()
     cpg.wait(10.0)
