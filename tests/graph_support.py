@@ -150,7 +150,11 @@ ACTUATOR_LAG_S = {"sim": 0.0, "rig": RIG_LAG_S, "twin": 0.0}  # sim_node runs it
 # and its quasi-static tip is ~0.8 mm / 0.3 deg from PCC's at STATIC_X (bench_twin.py); the bounds
 # of check_static_pose for it, measured with margin.
 TWIN_STATIC_TOL = {"pos_tol": 2e-3, "angle_tol_deg": 1.0, "joint_tol": 2e-3}
-PREDICTION_TOL = 0.02  # |measured - predicted| error per target
+PREDICTION_TOL = 0.02  # |measured - predicted| error per target, on sim time
+# The emulated rigs run on the wall clock (the drivers' control loop and the tracker's stream):
+# a starved machine adds lag and jitter, 0.06 against a predicted 0.023 seen at load 8 with three
+# test workers. A still arm (~4), a wrong tendon map or frame (> 0.3) is still far outside.
+WALL_CLOCK_PREDICTION_TOL = 0.05
 
 
 def config(install: Path, package: str, name: str) -> Path:
@@ -360,13 +364,13 @@ def predicted_errors(policy: Policy, targets: np.ndarray, actuator_lag_s: float)
 
 
 def reproduce_targets(
-    probe: Probe, policy_file: Path, targets: np.ndarray, actuator_lag_s: float
+    probe: Probe, policy_file: Path, targets: np.ndarray, actuator_lag_s: float, wall_clock: bool = False
 ) -> tuple[list[float], np.ndarray]:
     """THE check, the same for every back end: a reproduce request per target through
     learner/set_target; each must succeed with one noiseless policy step and a consistent error,
     the mean error must be <= MAX_MEAN_ERROR, and each error must be the one the closed-form
-    steady state predicts for the arm (``actuator_lag_s`` is the only thing a back end tells).
-    Returns the measured and predicted errors."""
+    steady state predicts for the arm (``actuator_lag_s`` is the only thing a back end tells; a
+    ``wall_clock`` rig gets WALL_CLOCK_PREDICTION_TOL). Returns the measured and predicted errors."""
     policy = Policy.load(policy_file)
     errors = []
     for t in targets:
@@ -380,7 +384,7 @@ def reproduce_targets(
     assert_one_back_end(probe)
     predicted = predicted_errors(policy, targets, actuator_lag_s)
     assert np.mean(errors) <= MAX_MEAN_ERROR, errors
-    np.testing.assert_allclose(errors, predicted, atol=PREDICTION_TOL)
+    np.testing.assert_allclose(errors, predicted, atol=WALL_CLOCK_PREDICTION_TOL if wall_clock else PREDICTION_TOL)
     return errors, predicted
 
 

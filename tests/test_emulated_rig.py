@@ -85,7 +85,9 @@ def test_the_same_graph_reproduces_held_out_targets(
     up = time.monotonic() - start
     targets = held_out(workspace, N_TARGETS)
     assert Policy.load(policy_file).knows(targets).all()
-    errors, predicted = reproduce_targets(probe, policy_file, targets, ACTUATOR_LAG_S[backend])
+    errors, predicted = reproduce_targets(
+        probe, policy_file, targets, ACTUATOR_LAG_S[backend], wall_clock=backend == "rig"
+    )
     print(
         f"{backend}: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce errors "
         f"{', '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}; closed form predicts "

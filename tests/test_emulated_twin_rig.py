@@ -76,7 +76,9 @@ def test_the_twin_behind_the_real_drivers_reproduces_held_out_targets(
     policy_file = trained / "policy.npz"
     start_upper_graph(process_manager, install_dir, env, policy_file, tmp_path / "scratch_policy.npz")
     up = time.monotonic() - start
-    errors, predicted = reproduce_targets(probe, policy_file, held_out(workspace, N_TARGETS), RIG_LAG_S)
+    errors, predicted = reproduce_targets(
+        probe, policy_file, held_out(workspace, N_TARGETS), RIG_LAG_S, wall_clock=True
+    )
     print(
         f"emulated twin rig: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce errors "
         f"{', '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}; closed form predicts "

@@ -297,7 +297,7 @@ def test_emulated_six_motor_rig_reproduces_a_target(
     # Tendon map, winding, transform and the PCC chain of both modules in one held pose.
     pos_err, ang_err = check_static_pose(probe, STATIC_X, LAYOUT)
     start_upper_graph(process_manager, install_dir, env, policy_file, tmp_path / "scratch.npz", modules=MODULES)
-    errors, predicted = reproduce_targets(probe, policy_file, targets[:1], RIG_LAG_S)
+    errors, predicted = reproduce_targets(probe, policy_file, targets[:1], RIG_LAG_S, wall_clock=True)
     print(
         f"rig, 6 motors: static pose error {pos_err * 1e3:.2f} mm / {ang_err:.3f} deg; reproduce error "
         f"{errors[0]:.4f} (closed form with {RIG_LAG_S * 1e3:g} ms servo lag {predicted[0]:.4f})"
