@@ -70,8 +70,17 @@ def test_a_parameter_change_cuts_the_published_horizon_at_once(
     clock = node.create_publisher(Clock, "/clock", 10)
     trajectories: list[JointTrajectory] = []
     commands: list[JointState] = []
-    node.create_subscription(JointTrajectory, f"{NS}/cpg/trajectory", trajectories.append, 100)
-    node.create_subscription(JointState, f"{NS}/cpg/command", commands.append, 100)
+    subs = [
+        node.create_subscription(JointTrajectory, f"{NS}/cpg/trajectory", trajectories.append, 100),
+        node.create_subscription(JointState, f"{NS}/cpg/command", commands.append, 100),
+    ]
+    # cpg_node ticks once per clock value: a tick before these subscriptions matched is never seen.
+    spin_until(
+        node,
+        lambda: clock.get_subscription_count() > 0 and all(s.get_publisher_count() > 0 for s in subs),
+        STARTUP,
+        lambda: f"cpg_node's /clock, cpg/command and cpg/trajectory matched\n{process_manager.output(proc)}",
+    )
 
     def tick_at(t: float) -> None:
         """The clock at t, re-sent until cpg_node has ticked there (/clock is best effort)."""
