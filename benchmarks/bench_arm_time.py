@@ -23,39 +23,33 @@ import checkout  # noqa: F401 (the checkout's packages first on sys.path)
 import numpy as np
 
 from softarm_core.layout import ArmLayout
-from softarm_cpg.network import CPGConfig, CPGNetwork
+from softarm_cpg.network import CPGConfig
 from softarm_estimator.lockin import LockInEstimator
 from softarm_learner.graph_plant import dead_time_s
 from softarm_learner.reward import amplitude_ranges, error
 from softarm_learner.spaces import ActionSpace
-from softarm_sim.arm import SimulatedArm
 from softarm_sim.fidelity import PRESETS
 from softarm_sim.plant import ExactPlant
+from softarm_sim.step_response import samples_after_change
 
 T_CHANGE, DT, COMMAND_DELAY_S, THRESHOLD = 4.0, 0.01, 0.1, 0.8
 
 
 def one_change(held, action, rules: dict, seed: int, fidelity, layout) -> dict:
     """{rule: (arm time from the change, features)} for one action change."""
-    cpg = CPGNetwork(action=held, n_oscillators=layout.n_tendons)
-    arm = SimulatedArm(layout, fidelity, np.random.default_rng(seed))
     ests = {name: LockInEstimator(1.0, settle_history_periods=h) for name, (_, h) in rules.items()}
-    commands, t, got = [], 0.0, {}
-    while len(got) < len(rules) and t < T_CHANGE + 30.0:
-        if abs(t - T_CHANGE) < 1e-9:
-            cpg.set_action(action)
-        x, _ = cpg.step(DT)
-        t += DT
-        commands.append((t, x))
-        while len(commands) > 1 and commands[1][0] <= t - COMMAND_DELAY_S + 1e-9:
-            commands.pop(0)
-        due = commands[0][0] <= t - COMMAND_DELAY_S + 1e-9
-        for sample in arm.advance(t, commands[0][1] if due else np.zeros(layout.n_tendons)):
-            for name, est in ests.items():
-                est.update(sample.stamp, sample.position)
-                after = sample.stamp - T_CHANGE
-                if t > T_CHANGE and name not in got and after >= rules[name][0] and est.settledness >= THRESHOLD:
-                    got[name] = (after, est.features)
+    got: dict = {}
+    samples = samples_after_change(
+        held, action, layout, fidelity, seed, t_change=T_CHANGE, dt=DT, command_delay_s=COMMAND_DELAY_S
+    )
+    for t, sample in samples:
+        if len(got) == len(rules) or t >= T_CHANGE + 30.0:
+            break
+        for name, est in ests.items():
+            est.update(sample.stamp, sample.position)
+            after = sample.stamp - T_CHANGE
+            if t > T_CHANGE and name not in got and after >= rules[name][0] and est.settledness >= THRESHOLD:
+                got[name] = (after, est.features)
     return got
 
 

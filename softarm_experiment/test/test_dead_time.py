@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 
 from softarm_core.layout import ArmLayout
-from softarm_cpg.network import CPGConfig, CPGNetwork
+from softarm_cpg.network import CPGConfig
 from softarm_estimator.base import StreamingEstimator
 from softarm_estimator.lockin import LockInEstimator
 from softarm_learner.graph_plant import PlantSettings, dead_time_s
 from softarm_learner.reward import amplitude_ranges, error
 from softarm_learner.spaces import ActionSpace
-from softarm_sim.arm import SimulatedArm
 from softarm_sim.fidelity import REALISTIC
 from softarm_sim.plant import ExactPlant
+from softarm_sim.step_response import samples_after_change
 
 pytestmark = pytest.mark.unit
 
@@ -35,24 +35,13 @@ def stamps_after_change(
     """sim_node in-process: the CPG at 100 Hz settled on ``held``, then ``action``; its commands
     COMMAND_DELAY_S late into the realistic arm (lag, latency, noise, bias, quantisation); every
     tracker sample into each estimator. Yields each sample's stamp after the change, relative to it."""
-    cpg = CPGNetwork(action=held, n_oscillators=LAYOUT.n_tendons)
-    arm = SimulatedArm(LAYOUT, REALISTIC, np.random.default_rng(seed))
-    commands: list[tuple[float, np.ndarray]] = []
-    t, dt = 0.0, 0.01
-    while True:
-        if abs(t - T_CHANGE) < 1e-9:
-            cpg.set_action(action)
-        x, _ = cpg.step(dt)
-        t += dt
-        commands.append((t, x))
-        while len(commands) > 1 and commands[1][0] <= t - COMMAND_DELAY_S + 1e-9:
-            commands.pop(0)
-        due = commands[0][0] <= t - COMMAND_DELAY_S + 1e-9
-        for sample in arm.advance(t, commands[0][1] if due else np.zeros(LAYOUT.n_tendons)):
-            for est in estimators.values():
-                est.update(sample.stamp, sample.position)
-            if t > T_CHANGE:
-                yield sample.stamp - T_CHANGE
+    for t, sample in samples_after_change(
+        held, action, LAYOUT, REALISTIC, seed, t_change=T_CHANGE, command_delay_s=COMMAND_DELAY_S
+    ):
+        for est in estimators.values():
+            est.update(sample.stamp, sample.position)
+        if t > T_CHANGE:
+            yield sample.stamp - T_CHANGE
 
 
 def test_the_dead_time_keeps_the_features_error_of_the_long_wait_on_the_realistic_arm() -> None:
